@@ -1,0 +1,391 @@
+"""Batched battle rules: many SMAC-like battles advanced at once in torch tensors.
+
+:class:`Battle` owns the dynamic state of ``batch_size`` battles of one map (positions,
+hit points, shields, weapon cooldowns, targets, step counters) and advances all of
+them with a handful of tensor operations per step; there is no Python loop over
+battles anywhere, and finished battles reset in place under a boolean mask.
+
+One agent step is 8 game loops (about 0.36 s of game time at "faster" speed).
+Within a step the rules are resolved simultaneously for both sides, so neither side
+gets a first-move advantage:
+
+1. orders: ally actions (SMAC's discrete actions) or the scripted AI become, per
+   unit, a target to attack, a direction to move in, or "hold" (SMAC's stop);
+2. movement: movers step ``speed * dt``; attackers out of reach walk toward their
+   target (the game's behaviour for an attack order beyond weapon range);
+3. attacks: units with a ready weapon and a target within reach fire; a holding
+   unit fires at the nearest enemy within reach, as an idle StarCraft unit does;
+4. damage: shields absorb first, armor reduces each hit that reaches hit points;
+5. deaths, shield regeneration, reward, and the end of the battle.
+
+Simplifications against StarCraft II (stated so that nobody is surprised): units do
+not collide or block each other, the field is an open rectangle, attacks land at
+once (no projectile travel) and hits arriving in one step share the armor reduction
+in proportion.
+
+The scripted AI plays like the game's built-in one: it moves toward the other side,
+acquires the nearest visible enemy and keeps that target while it lives and stays in
+sight.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from torchrl_marl_attack.envs.maps import MapSpec, get_map
+from torchrl_marl_attack.envs.units import get_unit_type
+
+__all__ = ["Battle", "BattleConfig", "ACTION_NAMES", "GAME_LOOPS_PER_STEP"]
+
+GAME_LOOPS_PER_STEP = 8
+GAME_LOOPS_PER_SECOND = 22.4
+STEP_SECONDS = GAME_LOOPS_PER_STEP / GAME_LOOPS_PER_SECOND
+
+NO_OP, STOP, MOVE_NORTH, MOVE_SOUTH, MOVE_EAST, MOVE_WEST = range(6)
+N_ACTIONS_NO_ATTACK = 6
+ACTION_NAMES = ("no-op", "stop", "move north", "move south", "move east", "move west")
+_REACH_SLACK = 0.01
+_MOVE_DIRECTIONS = ((0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0))  # N, S, E, W
+
+
+@dataclass(frozen=True)
+class BattleConfig:
+    """SMAC's constants for features, masks and reward.
+
+    Args:
+        sight_range: units see (and observe) others closer than this.
+        shoot_range: an attack action is available while the target is this close
+            (SMAC uses one value for every unit type, melee included).
+        move_amount: a move order targets a point this far away; a move is
+            available when the point half as far is on the field.
+        reward_death_value: reward per enemy killed, before scaling.
+        reward_win: reward for winning, before scaling.
+        reward_scale_rate: the largest possible episode return after scaling.
+        scripted_allies: drive the allies with the scripted AI too (a mirror match
+            for calibration); their actions are then ignored.
+    """
+
+    sight_range: float = 9.0
+    shoot_range: float = 6.0
+    move_amount: float = 2.0
+    reward_death_value: float = 10.0
+    reward_win: float = 200.0
+    reward_scale_rate: float = 20.0
+    scripted_allies: bool = False
+
+
+class Battle:
+    """``batch_size`` battles of one map, stepped together.
+
+    Args:
+        map_name: a registered map name or a :class:`MapSpec`.
+        batch_size: number of parallel battles (>= 1).
+        device: torch device of every tensor.
+        config: SMAC's constants, see :class:`BattleConfig`.
+        seed: seed of the battle's own random generator (start positions only).
+
+    Example:
+        >>> import torch
+        >>> battle = Battle("3m", batch_size=4, seed=0)
+        >>> battle.reset()
+        >>> mask = battle.action_mask()          # [4, 3, 9] bool
+        >>> actions = torch.ones(4, 3, dtype=torch.long)   # everyone stops
+        >>> out = battle.step(actions)
+        >>> sorted(out)
+        ['reward', 'terminated', 'truncated', 'won']
+    """
+
+    def __init__(
+        self,
+        map_name: str | MapSpec = "2s3z",
+        batch_size: int = 1,
+        device: torch.device | str = "cpu",
+        config: BattleConfig | None = None,
+        seed: int | None = None,
+    ):
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size (num_envs) must be an integer >= 1, got {batch_size!r}")
+        self.map = get_map(map_name)
+        self.config = config or BattleConfig()
+        self.batch_size = batch_size
+        self.device = torch.device(device)
+        self.generator = torch.Generator(device=self.device)
+        self.seed(0 if seed is None else seed)
+
+        m = self.map
+        self.n_agents, self.n_enemies = m.n_agents, m.n_enemies
+        self.n_units = self.n_agents + self.n_enemies
+        self.n_actions = m.n_actions
+        units = [get_unit_type(n) for n in m.allies + m.enemies]
+        f = dict(device=self.device, dtype=torch.float32)
+        self.max_health = torch.tensor([u.health for u in units], **f)
+        self.max_shield = torch.tensor([u.shield for u in units], **f)
+        self.armor = torch.tensor([u.armor for u in units], **f)
+        self.armored = torch.tensor([u.armored for u in units], **f)
+        self.hits = torch.tensor([u.attacks for u in units], **f)
+        self.hit_damage = torch.tensor([u.damage for u in units], **f)
+        self.bonus_vs_armored = torch.tensor([u.bonus_vs_armored for u in units], **f)
+        self.radius = torch.tensor([u.radius for u in units], **f)
+        self.weapon_range = torch.tensor([u.weapon_range for u in units], **f)
+        self.max_cooldown = torch.tensor([u.cooldown for u in units], **f)
+        self.step_length = torch.tensor([u.speed * STEP_SECONDS for u in units], **f)
+        self.shield_regen = torch.tensor([u.shield_regen_per_s * STEP_SECONDS for u in units], **f)
+        self.shield_regen_delay = torch.tensor([u.shield_regen_delay_s / STEP_SECONDS for u in units], **f)
+        self.type_index = torch.tensor([m.unit_types.index(n) for n in m.allies + m.enemies], device=self.device)
+        self.team = torch.tensor([0] * self.n_agents + [1] * self.n_enemies, device=self.device)
+        # Centre-to-centre distance at which unit i can hit unit j.
+        self.reach = self.weapon_range[:, None] + self.radius[:, None] + self.radius[None, :]
+        self.opponents = self.team[:, None] != self.team[None, :]  # [U, U]
+        self.field_size = torch.tensor(m.size, **f)
+        self.move_directions = torch.tensor(_MOVE_DIRECTIONS, **f)
+        # The scaling that makes a perfect win return exactly reward_scale_rate.
+        enemy_pool = self.max_health[self.n_agents:] + self.max_shield[self.n_agents:]
+        self.enemy_pool = enemy_pool
+        self.max_reward = float(
+            enemy_pool.sum() + self.config.reward_death_value * self.n_enemies + self.config.reward_win
+        )
+        A = self.n_agents
+        # other_allies[i]: the allies other than i, in agent order (observation order)
+        self._other_allies = torch.tensor(
+            [[j for j in range(A) if j != i] for i in range(A)], dtype=torch.long, device=self.device
+        ).reshape(A, A - 1)
+        self.spawn_centres = self._spawn_layout()
+        self._allocate_state()
+
+    # ------------------------------------------------------------------ set-up
+    def seed(self, seed: int) -> None:
+        """Seeds the battle's own generator; the global torch RNG is never used."""
+        self.generator.manual_seed(int(seed))
+
+    def _spawn_layout(self) -> torch.Tensor:
+        """Start positions before jitter, [U, 2]: two facing columns, melee in front."""
+        m = self.map
+        w, h = m.size
+        centres = []
+        for side, names in ((0, m.allies), (1, m.enemies)):
+            sign = -1.0 if side == 0 else 1.0  # allies on the west, enemies on the east
+            melee = [get_unit_type(n).weapon_range < 1.0 for n in names]
+            rows = {True: [i for i, x in enumerate(melee) if x], False: [i for i, x in enumerate(melee) if not x]}
+            pos = [None] * len(names)
+            for is_melee, members in rows.items():
+                # The melee column stands 1.5 units closer to the enemy.
+                x = w / 2 + sign * (m.spawn_gap / 2 + (0.0 if is_melee else 1.5))
+                for k, i in enumerate(members):
+                    y = h / 2 + (k - (len(members) - 1) / 2) * m.spawn_spacing
+                    pos[i] = (x, y)
+            centres.extend(pos)
+        return torch.tensor(centres, device=self.device, dtype=torch.float32)
+
+    def _allocate_state(self) -> None:
+        B, U, A = self.batch_size, self.n_units, self.n_agents
+        f = dict(device=self.device, dtype=torch.float32)
+        self.pos = torch.zeros(B, U, 2, **f)
+        self.health = torch.zeros(B, U, **f)
+        self.shield = torch.zeros(B, U, **f)
+        self.cooldown = torch.zeros(B, U, **f)
+        self.since_damaged = torch.zeros(B, U, **f)
+        self.alive = torch.zeros(B, U, dtype=torch.bool, device=self.device)
+        self.ai_target = torch.full((B, U), -1, dtype=torch.long, device=self.device)
+        self.fired_at = torch.full((B, U), -1, dtype=torch.long, device=self.device)
+        self.enemy_damage_taken = torch.zeros(B, self.n_enemies, **f)
+        self.last_action = torch.zeros(B, A, dtype=torch.long, device=self.device)
+        self.steps = torch.zeros(B, dtype=torch.long, device=self.device)
+        self.won = torch.zeros(B, dtype=torch.bool, device=self.device)
+        self.finished = torch.zeros(B, dtype=torch.bool, device=self.device)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Starts new battles where ``mask`` ([batch] bool) is True, everywhere if None.
+
+        Random numbers are drawn for the whole batch on every call, so a seeded run
+        is reproducible whatever battles happen to finish together.
+        """
+        B, U = self.batch_size, self.n_units
+        jitter = torch.rand(B, U, 2, generator=self.generator, device=self.device) * 2 - 1
+        start = self.spawn_centres + jitter * self.map.spawn_jitter
+        if mask is None:
+            mask = torch.ones(B, dtype=torch.bool, device=self.device)
+        else:
+            mask = mask.reshape(B).to(device=self.device, dtype=torch.bool)
+        m1, m2 = mask[:, None], mask[:, None, None]
+        self.pos = torch.where(m2, start, self.pos)
+        self.health = torch.where(m1, self.max_health, self.health)
+        self.shield = torch.where(m1, self.max_shield, self.shield)
+        self.cooldown = torch.where(m1, 0.0, self.cooldown)
+        self.since_damaged = torch.where(m1, 0.0, self.since_damaged)
+        self.alive = self.alive | m1
+        self.ai_target = torch.where(m1, -1, self.ai_target)
+        self.fired_at = torch.where(m1, -1, self.fired_at)
+        self.enemy_damage_taken = torch.where(m1, 0.0, self.enemy_damage_taken)
+        self.last_action = torch.where(m1, 0, self.last_action)
+        self.steps = torch.where(mask, 0, self.steps)
+        self.won = self.won & ~mask
+        self.finished = self.finished & ~mask
+
+    # ------------------------------------------------------------------ queries
+    def distances(self) -> torch.Tensor:
+        """Centre-to-centre distances between all units, [B, U, U]."""
+        # explicit differences: cdist's matrix-product shortcut is not exact enough
+        # for reach tests at the boundary
+        return (self.pos[:, :, None, :] - self.pos[:, None, :, :]).norm(dim=-1)
+
+    def action_mask(self, dist: torch.Tensor | None = None) -> torch.Tensor:
+        """SMAC's available actions for every ally, [B, n_agents, n_actions] bool.
+
+        A dead ally has exactly one legal action, no-op. A live ally may stop, move
+        where the point ``move_amount / 2`` away is on the field, and attack each
+        live enemy within ``shoot_range``.
+        """
+        A = self.n_agents
+        if dist is None:
+            dist = self.distances()
+        alive = self.alive[:, :A]
+        probe = self.pos[:, :A, None, :] + self.move_directions * (self.config.move_amount / 2)
+        can_move = ((probe >= 0) & (probe <= self.field_size)).all(-1)  # [B, A, 4]
+        can_attack = (dist[:, :A, A:] <= self.config.shoot_range) & self.alive[:, None, A:]
+        mask = torch.cat(
+            [(~alive)[..., None], alive[..., None], can_move & alive[..., None], can_attack & alive[..., None]],
+            dim=-1,
+        )
+        return mask
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Advances every battle by one agent step.
+
+        Args:
+            actions: ally actions, [B, n_agents] integers, legal under
+                :meth:`action_mask` (the caller checks; see ``CombatEnv``).
+
+        Returns:
+            a dict of [B] tensors: ``reward`` (scaled team reward), ``terminated``
+            (one side wiped out), ``truncated`` (episode limit reached without a
+            winner), ``won`` (every enemy dead while an ally lives).
+        """
+        A = self.n_agents
+        dist = self.distances()
+        target, move_dir, hold = self._orders(actions, dist)
+
+        # 2. movement (simultaneous, from the positions at the start of the step)
+        safe_target = target.clamp(min=0)
+        has_target = (target >= 0) & self.alive.gather(1, safe_target)
+        t_pos = self.pos.gather(1, safe_target[..., None].expand(-1, -1, 2))
+        t_dist = dist.gather(2, safe_target[..., None]).squeeze(-1)
+        t_reach = self.reach.expand(self.batch_size, -1, -1).gather(2, safe_target[..., None]).squeeze(-1)
+        approach = has_target & (t_dist > t_reach)
+        towards = (t_pos - self.pos) / t_dist.clamp(min=1e-6)[..., None]
+        # walk until just inside reach, so the attack lands despite rounding
+        approach_len = torch.minimum(self.step_length, t_dist - t_reach + _REACH_SLACK).clamp(min=0)
+        displacement = torch.where(approach[..., None], towards * approach_len[..., None], 0.0)
+        displacement = displacement + move_dir * self.step_length[:, None]
+        displacement = displacement * self.alive[..., None]
+        self.pos = torch.minimum(torch.maximum(self.pos + displacement, torch.zeros_like(self.field_size)), self.field_size)
+
+        # 3. attacks, from the positions after movement
+        dist = self.distances()
+        in_reach = (dist <= self.reach) & self.opponents & self.alive[:, None, :]  # [B, U, U]
+        # a holding unit picks the nearest enemy within reach
+        hold_dist = torch.where(in_reach, dist, torch.inf)
+        nearest_val, nearest = hold_dist.min(-1)
+        hold_target = torch.where(hold & torch.isfinite(nearest_val), nearest, -1)
+        target = torch.where(hold, hold_target, target)
+        safe_target = target.clamp(min=0)
+        target_in_reach = (target >= 0) & in_reach.gather(2, safe_target[..., None]).squeeze(-1)
+        self.cooldown = self.cooldown - GAME_LOOPS_PER_STEP
+        fire = self.alive & target_in_reach & (self.cooldown <= 0)
+        self.cooldown = torch.where(fire, self.cooldown + self.max_cooldown, self.cooldown.clamp(min=0))
+        self.fired_at = torch.where(fire, target, -1)
+
+        # 4. damage: shields first, armor per hit on hit points
+        per_hit = self.hit_damage + self.bonus_vs_armored * self.armored[safe_target]
+        raw = torch.where(fire, self.hits * per_hit, 0.0)
+        hits = torch.where(fire, self.hits, 0.0)
+        incoming = torch.zeros_like(self.health).scatter_add_(1, safe_target, raw)
+        incoming_hits = torch.zeros_like(self.health).scatter_add_(1, safe_target, hits)
+        absorbed = torch.minimum(self.shield, incoming)
+        through = incoming - absorbed
+        hits_through = incoming_hits * through / incoming.clamp(min=1e-6)
+        health_loss = torch.minimum((through - self.armor * hits_through).clamp(min=0), self.health)
+        self.shield = self.shield - absorbed
+        self.health = self.health - health_loss
+        damaged = incoming > 0
+
+        # 5. deaths, shield regeneration
+        died = self.alive & (self.health <= 0)
+        self.alive = self.alive & ~died
+        self.health = torch.where(self.alive, self.health, 0.0)
+        self.shield = torch.where(self.alive, self.shield, 0.0)
+        self.cooldown = torch.where(self.alive, self.cooldown, 0.0)
+        self.since_damaged = torch.where(damaged, 0.0, self.since_damaged + 1)
+        regen = self.alive & (self.since_damaged >= self.shield_regen_delay)
+        self.shield = torch.where(regen, torch.minimum(self.shield + self.shield_regen, self.max_shield), self.shield)
+
+        # reward: damage to enemies counted up to each enemy's pool, so that
+        # regenerated shields cannot push a perfect win above reward_scale_rate
+        before = self.enemy_damage_taken.clamp(max=self.enemy_pool)
+        self.enemy_damage_taken = self.enemy_damage_taken + (absorbed + health_loss)[:, A:]
+        dealt = (self.enemy_damage_taken.clamp(max=self.enemy_pool) - before).sum(-1)
+        kills = died[:, A:].sum(-1)
+        allies_alive = self.alive[:, :A].any(-1)
+        enemies_alive = self.alive[:, A:].any(-1)
+        won = allies_alive & ~enemies_alive
+        cfg = self.config
+        reward = dealt + cfg.reward_death_value * kills + cfg.reward_win * won
+        reward = reward.clamp(min=0) * (cfg.reward_scale_rate / self.max_reward)
+
+        self.steps = self.steps + 1
+        self.last_action = torch.where(self.alive[:, :A], actions, NO_OP) if not cfg.scripted_allies else self.last_action
+        terminated = ~allies_alive | ~enemies_alive
+        truncated = ~terminated & (self.steps >= self.map.episode_limit)
+        self.won = won
+        self.finished = terminated | truncated
+        return {"reward": reward, "terminated": terminated, "truncated": truncated, "won": won}
+
+    # ------------------------------------------------------------------ orders
+    def _orders(self, actions: torch.Tensor, dist: torch.Tensor):
+        """Per-unit orders: (target unit or -1 [B, U], move direction [B, U, 2], hold [B, U])."""
+        A = self.n_agents
+        ai_target, ai_move, ai_hold = self._scripted_orders(dist)
+        if self.config.scripted_allies:
+            return ai_target, ai_move, ai_hold
+        actions = actions.to(self.device).long()
+        attack = actions >= N_ACTIONS_NO_ATTACK
+        ally_target = torch.where(attack, actions - N_ACTIONS_NO_ATTACK + A, -1)
+        is_move = (actions >= MOVE_NORTH) & (actions <= MOVE_WEST)
+        move_index = (actions - MOVE_NORTH).clamp(0, 3)
+        ally_move = self.move_directions[move_index] * is_move[..., None]
+        ally_hold = actions == STOP
+        target = torch.cat([ally_target, ai_target[:, A:]], dim=1)
+        move = torch.cat([ally_move, ai_move[:, A:]], dim=1)
+        hold = torch.cat([ally_hold, ai_hold[:, A:]], dim=1)
+        return target, move, hold
+
+    def _scripted_orders(self, dist: torch.Tensor):
+        """The built-in AI for every unit: move toward the other side, attack, keep targeting.
+
+        Keeps its target while it lives and stays within sight; otherwise acquires
+        the nearest visible opponent; with none in sight walks toward the nearest
+        live opponent.
+        """
+        sight = self.config.sight_range
+        visible = self.opponents & self.alive[:, None, :] & (dist < sight)  # [B, U, U]
+        current = self.ai_target
+        safe = current.clamp(min=0)
+        keep = (current >= 0) & visible.gather(2, safe[..., None]).squeeze(-1)
+        nearest_val, nearest = torch.where(visible, dist, torch.inf).min(-1)
+        target = torch.where(keep, current, torch.where(torch.isfinite(nearest_val), nearest, -1))
+        target = torch.where(self.alive, target, -1)
+        self.ai_target = target
+        # with nobody in sight, walk toward the nearest live opponent (the game's AI
+        # knows where the other side is); this also ends battles of survivors
+        hunt_val, hunt = torch.where(self.opponents & self.alive[:, None, :], dist, torch.inf).min(-1)
+        goal = self.pos.gather(1, hunt[..., None].expand(-1, -1, 2))
+        to_goal = goal - self.pos
+        goal_dist = to_goal.norm(dim=-1, keepdim=True)
+        walking = (target < 0) & torch.isfinite(hunt_val) & self.alive
+        # unit direction, shortened on the last stretch so that units stop at the goal
+        move = torch.where(walking[..., None], to_goal / torch.maximum(goal_dist, self.step_length[:, None]), 0.0)
+        hold = (target < 0) & ~walking
+        return target, move, hold

@@ -1,0 +1,237 @@
+"""The combat scenario as a TorchRL environment.
+
+:class:`CombatEnv` drives the VMAS :class:`~torchrl_marl_attack.envs.scenario.CombatScenario`
+through VMAS's own ``Environment`` for stepping and exposes TorchRL's multi-agent key
+layout:
+
+=====================================  ==========================================
+key                                    value
+=====================================  ==========================================
+``("agents", "observation")``          float ``[*B, n_agents, obs_dim]`` in [-1, 1]
+``("agents", "action_mask")``          bool ``[*B, n_agents, n_actions]``
+``("agents", "action")``               categorical (long) ``[*B, n_agents]``
+``"state"``                            float ``[*B, state_dim]`` for the mixer
+``"reward"``                           float ``[*B, 1]`` team reward (max return 20)
+``"done"``/``"terminated"``/``"truncated"``  bool ``[*B, 1]``
+``"battle_won"``                       bool ``[*B, 1]``
+=====================================  ==========================================
+
+Why not ``torchrl.envs.VmasEnv``: it resets finished sub-environments one at a time
+in a Python loop, reports the time limit as a termination, and returns infos as
+float32; SMAC semantics need a truncation, boolean masks and a fast masked reset, so
+this class resets through the scenario's vectorised ``reset_where`` instead.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+from vmas.simulator.environment import Environment
+
+from torchrl_marl_attack.envs.maps import MapSpec, get_map
+from torchrl_marl_attack.envs.observations import state_size
+from torchrl_marl_attack.envs.scenario import CombatScenario
+
+__all__ = ["CombatEnv", "make_env"]
+
+
+def _check_device(device) -> torch.device:
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(f"invalid device {device!r}: {err}; use 'cpu' or 'cuda[:N]'") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {str(device)!r} requested but CUDA is not available here; use device='cpu'")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ValueError(f"device {str(device)!r} does not exist; this machine has "
+                             f"{torch.cuda.device_count()} CUDA device(s)")
+    elif device.type != "cpu":
+        raise ValueError(f"unsupported device {str(device)!r}; use 'cpu' or 'cuda[:N]'")
+    return device
+
+
+class CombatEnv(EnvBase):
+    """Many SMAC-like battles in parallel, as one batched TorchRL env.
+
+    Args:
+        map_name: a registered map (``"3m"``, ``"8m"``, ``"2s3z"``, ``"3s5z"``, ...).
+        num_envs: number of parallel battles (the env's batch size).
+        device: ``"cpu"`` or a CUDA device.
+        seed: seed of the start positions; a seeded run is reproducible bit for bit
+            on the CPU.
+        last_action_obs: append the agent's last action one-hot to its observation.
+        agent_id_obs: append the agent id one-hot (with the above: 96 for 2s3z).
+        scripted_allies: the allies are driven by the scripted AI, their actions
+            ignored (the mirror match used for calibration).
+        validate_actions: check every action against the mask and raise on an
+            illegal one (one device synchronisation per step).
+
+    Example:
+        >>> from torchrl_marl_attack import make_env
+        >>> env = make_env("2s3z", num_envs=8, seed=0)
+        >>> td = env.rollout(5)          # random legal actions
+        >>> td["agents", "observation"].shape
+        torch.Size([8, 5, 5, 96])
+        >>> td["next", "state"].shape
+        torch.Size([8, 5, 120])
+    """
+
+    _batch_locked = True
+
+    def __init__(
+        self,
+        map_name: str | MapSpec = "2s3z",
+        num_envs: int = 1,
+        device="cpu",
+        seed: int | None = None,
+        last_action_obs: bool = True,
+        agent_id_obs: bool = True,
+        scripted_allies: bool = False,
+        validate_actions: bool = True,
+    ):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        spec = get_map(map_name)
+        device = _check_device(device)
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.map = spec
+        self.num_envs = num_envs
+        self.validate_actions = validate_actions
+        self.vmas_env = Environment(
+            CombatScenario(),
+            num_envs=num_envs,
+            device=device,
+            continuous_actions=True,
+            map_name=spec,
+            last_action_obs=last_action_obs,
+            agent_id_obs=agent_id_obs,
+            scripted_allies=scripted_allies,
+            seed=seed,
+        )
+        self.scenario: CombatScenario = self.vmas_env.scenario
+        self.battle = self.scenario.battle
+        self.layout = self.scenario.layout
+        self.n_agents = self.battle.n_agents
+        self.n_actions = self.battle.n_actions
+        self._make_specs()
+        if seed is not None:
+            self.set_seed(seed)
+
+    # ---------------------------------------------------------------- specs
+    def _make_specs(self) -> None:
+        B, A, n = self.num_envs, self.n_agents, self.n_actions
+        d = self.device
+        self.observation_spec = Composite(
+            agents=Composite(
+                observation=Bounded(-1.0, 1.0, shape=(B, A, self.layout.size), device=d),
+                action_mask=Binary(n=n, shape=(B, A, n), device=d, dtype=torch.bool),
+                shape=(B, A),
+            ),
+            state=Bounded(-1.0, 1.0, shape=(B, state_size(self.battle)), device=d),
+            battle_won=Binary(n=1, shape=(B, 1), device=d, dtype=torch.bool),
+            shape=(B,),
+        )
+        self.action_spec = Composite(
+            agents=Composite(
+                action=Categorical(n, shape=(B, A), device=d, dtype=torch.long, mask=self.scenario.mask.clone()),
+                shape=(B, A),
+            ),
+            shape=(B,),
+        )
+        self.reward_spec = Composite(reward=Unbounded(shape=(B, 1), device=d), shape=(B,))
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(B, 1), dtype=torch.bool, device=d),
+            terminated=Categorical(2, shape=(B, 1), dtype=torch.bool, device=d),
+            truncated=Categorical(2, shape=(B, 1), dtype=torch.bool, device=d),
+            shape=(B,),
+        )
+
+    # ---------------------------------------------------------------- core
+    def _set_seed(self, seed: int | None) -> None:
+        self.battle.seed(0 if seed is None else seed)
+
+    def _observation_td(self) -> TensorDict:
+        sc = self.scenario
+        # keep the action spec's mask current, so env.rand_action() and random
+        # rollouts (check_env_specs) only ever draw legal actions
+        self.action_spec["agents", "action"].update_mask(sc.mask)
+        return TensorDict(
+            {
+                "agents": TensorDict({"observation": sc.obs, "action_mask": sc.mask}, batch_size=(self.num_envs, self.n_agents)),
+                "state": sc.state,
+                "battle_won": self.battle.won[:, None],
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(self.num_envs)
+        self.scenario.reset_where(mask)
+        if mask is None:
+            self.vmas_env.steps.zero_()
+        else:
+            self.vmas_env.steps.masked_fill_(mask, 0)
+        out = self._observation_td()
+        zeros = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+        out.update({"done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone()})
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(("agents", "action"))
+        if self.validate_actions:
+            self._check_actions(action)
+        action = action.to(self.device)
+        self.vmas_env.step([action[:, i : i + 1].float() for i in range(self.n_agents)])
+        result = self.scenario.last_step
+        out = self._observation_td()
+        terminated, truncated = result["terminated"][:, None], result["truncated"][:, None]
+        out.update(
+            {
+                "reward": result["reward"][:, None],
+                "terminated": terminated,
+                "truncated": truncated,
+                "done": terminated | truncated,
+            }
+        )
+        return out
+
+    def _check_actions(self, action: torch.Tensor) -> None:
+        B, A, n = self.num_envs, self.n_agents, self.n_actions
+        if not isinstance(action, torch.Tensor):
+            raise TypeError(f"('agents', 'action') must be a tensor, got {type(action).__name__}")
+        if action.dtype.is_floating_point or action.dtype == torch.bool or action.is_complex():
+            raise TypeError(f"('agents', 'action') must hold integer action indices, got dtype {action.dtype}; "
+                            "pass categorical actions (for one-hot actions use argmax(-1))")
+        if tuple(action.shape) != (B, A):
+            raise ValueError(f"('agents', 'action') must have shape {(B, A)} (num_envs, n_agents), "
+                             f"got {tuple(action.shape)}")
+        action = action.to(self.device)
+        bad = (action < 0) | (action >= n)
+        if bad.any():
+            e, i = bad.nonzero()[0].tolist()
+            raise ValueError(f"action {int(action[e, i])} of agent {i} in battle {e} is out of range; "
+                             f"valid actions are 0..{n - 1}")
+        legal = self.scenario.mask.gather(-1, action[..., None]).squeeze(-1)
+        if not legal.all():
+            e, i = (~legal).nonzero()[0].tolist()
+            allowed = self.scenario.mask[e, i].nonzero().flatten().tolist()
+            raise ValueError(f"action {int(action[e, i])} of agent {i} in battle {e} is not available "
+                             f"(action mask allows {allowed}); sample actions under ('agents', 'action_mask')")
+
+
+def make_env(map_name: str | MapSpec = "2s3z", num_envs: int = 1, device="cpu", seed: int | None = None, **kwargs) -> CombatEnv:
+    """Builds a :class:`CombatEnv`: ``num_envs`` parallel battles of ``map_name``.
+
+    Example:
+        >>> from torchrl_marl_attack import make_env
+        >>> env = make_env("3m", num_envs=4, seed=1)
+        >>> env.n_agents, env.n_actions
+        (3, 9)
+    """
+    return CombatEnv(map_name=map_name, num_envs=num_envs, device=device, seed=seed, **kwargs)
