@@ -9,6 +9,7 @@ Start with :func:`make_env`, a batched SMAC-like battle as a TorchRL env::
 from torchrl_marl_attack.envs import (
     MAPS,
     CombatEnv,
+    CombatParallelEnv,
     CombatScenario,
     MapSpec,
     UnitType,
@@ -19,5 +20,5 @@ from torchrl_marl_attack.envs import (
 
 __version__ = "0.1.0"
 
-__all__ = ["CombatEnv", "CombatScenario", "MAPS", "MapSpec", "UnitType", "make_env", "register_map",
+__all__ = ["CombatEnv", "CombatParallelEnv", "CombatScenario", "MAPS", "MapSpec", "UnitType", "make_env", "register_map",
            "register_unit_type", "__version__"]

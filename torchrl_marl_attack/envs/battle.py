@@ -369,12 +369,16 @@ class Battle:
         the nearest visible opponent; with none in sight walks toward the nearest
         live opponent.
         """
-        sight = self.config.sight_range
-        visible = self.opponents & self.alive[:, None, :] & (dist < sight)  # [B, U, U]
+        cfg = self.config
+        live_opponent = self.opponents & self.alive[:, None, :]  # [B, U, U]
+        visible = live_opponent & (dist < cfg.sight_range)
+        # acquire within the range an agent's attack action has, so that the AI
+        # and the agents engage on equal terms
+        acquirable = live_opponent & (dist <= cfg.shoot_range)
         current = self.ai_target
         safe = current.clamp(min=0)
         keep = (current >= 0) & visible.gather(2, safe[..., None]).squeeze(-1)
-        nearest_val, nearest = torch.where(visible, dist, torch.inf).min(-1)
+        nearest_val, nearest = torch.where(acquirable, dist, torch.inf).min(-1)
         target = torch.where(keep, current, torch.where(torch.isfinite(nearest_val), nearest, -1))
         target = torch.where(self.alive, target, -1)
         self.ai_target = target

@@ -1,0 +1,132 @@
+"""Vectorised evaluation: play N battles in parallel with any policy.
+
+One function serves every evaluation of the project (clean teams, direct control,
+observation attacks): the policy is any TensorDict module that writes
+``("agents", "action")``; stateful policies work when the env carries their state
+(a ``TensorDictPrimer``). Each parallel battle contributes its first episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from torchrl_marl_attack.evaluation.stats import mean_ci, proportion_ci
+
+__all__ = ["EvaluationResult", "evaluate"]
+
+
+@dataclass
+class EvaluationResult:
+    """Per-battle outcomes of an evaluation, and their summary.
+
+    Attributes:
+        returns: episode return of each battle, [N].
+        won: whether each battle was won, [N] bool.
+        lengths: episode length in agent steps, [N].
+        truncated: whether each battle hit the episode limit, [N] bool.
+    """
+
+    returns: torch.Tensor
+    won: torch.Tensor
+    lengths: torch.Tensor
+    truncated: torch.Tensor
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def episodes(self) -> int:
+        return int(self.returns.numel())
+
+    def summary(self) -> dict:
+        """Means with 95% confidence intervals, as plain Python numbers (JSON-ready)."""
+        win, win_lo, win_hi = proportion_ci(self.won)
+        ret, ret_lo, ret_hi = mean_ci(self.returns)
+        length, _, _ = mean_ci(self.lengths.float())
+        return {
+            "episodes": self.episodes,
+            "win_rate": win,
+            "win_rate_ci95": [win_lo, win_hi],
+            "mean_return": ret,
+            "mean_return_ci95": [ret_lo, ret_hi],
+            "mean_length": length,
+            "timeout_rate": float(self.truncated.float().mean()),
+        }
+
+
+@torch.no_grad()
+def evaluate(
+    env: EnvBase,
+    policy,
+    episodes: int | None = None,
+    exploration: ExplorationType = ExplorationType.DETERMINISTIC,
+    progress: bool = False,
+) -> EvaluationResult:
+    """Plays ``episodes`` battles (default: one per parallel env) and collects outcomes.
+
+    Battles run ``env.batch_size[0]`` at a time; more episodes than parallel
+    battles run in rounds, each from a fresh reset.
+
+    Args:
+        env: a batched env with this project's keys (``"reward"``, ``"done"``,
+            ``"truncated"``, ``"battle_won"``), for example ``make_env(...)``.
+        policy: any callable on TensorDicts that writes ``("agents", "action")``.
+        episodes: number of battles; default ``env.batch_size[0]``.
+        exploration: TorchRL exploration type while playing (greedy by default).
+        progress: show a tqdm progress bar over rounds.
+
+    Example:
+        >>> from torchrl_marl_attack import make_env
+        >>> from torchrl_marl_attack.modules import RandomLegalPolicy
+        >>> env = make_env("3m", num_envs=16, seed=0)
+        >>> result = evaluate(env, RandomLegalPolicy(seed=0))
+        >>> result.episodes
+        16
+    """
+    if len(env.batch_size) != 1:
+        raise ValueError(f"evaluate expects an env with one batch dimension, got batch_size {tuple(env.batch_size)}")
+    n_envs = env.batch_size[0]
+    episodes = n_envs if episodes is None else int(episodes)
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    rounds = -(-episodes // n_envs)
+    chunks = []
+    iterator = range(rounds)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc="evaluating", unit="round")
+    with set_exploration_type(exploration):
+        for _ in iterator:
+            chunks.append(_play_round(env, policy))
+    cat = {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0]}
+    return EvaluationResult(returns=cat["returns"], won=cat["won"], lengths=cat["lengths"], truncated=cat["truncated"])
+
+
+def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
+    n = env.batch_size[0]
+    device = env.device
+    returns = torch.zeros(n, device=device)
+    lengths = torch.zeros(n, dtype=torch.long, device=device)
+    won = torch.zeros(n, dtype=torch.bool, device=device)
+    truncated = torch.zeros(n, dtype=torch.bool, device=device)
+    active = torch.ones(n, dtype=torch.bool, device=device)
+    td: TensorDictBase = env.reset()
+    while True:
+        td = policy(td)
+        td = env.step(td)
+        nxt = td.get("next")
+        returns += nxt.get("reward").reshape(n) * active
+        lengths += active
+        done = nxt.get("done").reshape(n)
+        ending = active & done
+        won |= ending & nxt.get("battle_won").reshape(n)
+        truncated |= ending & nxt.get("truncated").reshape(n)
+        active &= ~done
+        if not active.any():
+            break
+        td = step_mdp(td)
+    return {"returns": returns.cpu(), "won": won.cpu(), "lengths": lengths.cpu(), "truncated": truncated.cpu()}
