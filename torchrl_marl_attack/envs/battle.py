@@ -18,10 +18,10 @@ gets a first-move advantage:
 4. damage: shields absorb first, armor reduces each hit that reaches hit points;
 5. deaths, shield regeneration, reward, and the end of the battle.
 
-Simplifications against StarCraft II (stated so that nobody is surprised): units do
-not collide or block each other, the field is an open rectangle, attacks land at
-once (no projectile travel) and hits arriving in one step share the armor reduction
-in proportion.
+Simplifications against StarCraft II (stated so that nobody is surprised): units
+collide softly (overlaps are relaxed once per step, so crowds can still squeeze),
+the field is an open rectangle, attacks land at once (no projectile travel) and hits
+arriving in one step share the armor reduction in proportion.
 
 The scripted AI plays like the game's built-in one: it moves toward the other side,
 acquires the nearest visible enemy and keeps that target while it lives and stays in
@@ -138,6 +138,13 @@ class Battle:
         # Centre-to-centre distance at which unit i can hit unit j.
         self.reach = self.weapon_range[:, None] + self.radius[:, None] + self.radius[None, :]
         self.opponents = self.team[:, None] != self.team[None, :]  # [U, U]
+        self._min_gap = self.radius[:, None] + self.radius[None, :]
+        self._eye = torch.eye(self.n_units, dtype=torch.bool, device=self.device)
+        # antisymmetric unit vectors for pairs that stand on the same spot
+        angle = torch.arange(self.n_units, device=self.device, dtype=torch.float32)
+        tie = torch.stack([torch.cos(angle[:, None] - angle[None, :]), torch.sin(angle[:, None] - angle[None, :])], -1)
+        self._tie_direction = torch.where((torch.arange(self.n_units, device=self.device)[:, None]
+                                           > torch.arange(self.n_units, device=self.device)[None, :])[..., None], tie, -tie.transpose(0, 1))
         self.field_size = torch.tensor(m.size, **f)
         self.move_directions = torch.tensor(_MOVE_DIRECTIONS, **f)
         # The scaling that makes a perfect win return exactly reward_scale_rate.
@@ -281,7 +288,7 @@ class Battle:
         displacement = torch.where(approach[..., None], towards * approach_len[..., None], 0.0)
         displacement = displacement + move_dir * self.step_length[:, None]
         displacement = displacement * self.alive[..., None]
-        self.pos = torch.minimum(torch.maximum(self.pos + displacement, torch.zeros_like(self.field_size)), self.field_size)
+        self.pos = self._separate(self.pos + displacement)
 
         # 3. attacks, from the positions after movement
         dist = self.distances()
@@ -342,6 +349,21 @@ class Battle:
         self.won = won
         self.finished = terminated | truncated
         return {"reward": reward, "terminated": terminated, "truncated": truncated, "won": won}
+
+    def _separate(self, pos: torch.Tensor) -> torch.Tensor:
+        """Pushes overlapping live units apart (half the overlap each), then clips to the field.
+
+        StarCraft units collide; one relaxation pass per step keeps them from
+        stacking on one spot, which would otherwise concentrate fire unnaturally.
+        """
+        diff = pos[:, :, None, :] - pos[:, None, :, :]  # [B, U, U, 2], from j to i
+        dist = diff.norm(dim=-1)
+        both_alive = self.alive[:, :, None] & self.alive[:, None, :]
+        overlap = ((self._min_gap - dist).clamp(min=0) * both_alive).masked_fill(self._eye, 0.0)
+        # coincident units separate along a fixed per-pair direction
+        direction = torch.where((dist > 1e-6)[..., None], diff / dist.clamp(min=1e-6)[..., None], self._tie_direction)
+        pos = pos + 0.5 * (overlap[..., None] * direction).sum(2)
+        return torch.minimum(torch.maximum(pos, torch.zeros_like(self.field_size)), self.field_size)
 
     # ------------------------------------------------------------------ orders
     def _orders(self, actions: torch.Tensor, dist: torch.Tensor):
