@@ -20,8 +20,8 @@ gets a first-move advantage:
 
 Simplifications against StarCraft II (stated so that nobody is surprised): units
 collide softly (overlaps are relaxed once per step, so crowds can still squeeze),
-the field is an open rectangle, attacks land at once (no projectile travel) and hits
-arriving in one step share the armor reduction in proportion.
+the field is an open rectangle, attacks land at once (no projectile travel), and when
+several hits arrive in one step the shield absorbs them first as a whole.
 
 The scripted AI plays like the game's built-in one: it moves toward the other side,
 acquires the nearest visible enemy and keeps that target while it lives and stays in
@@ -300,9 +300,15 @@ class Battle:
         target = torch.where(hold, hold_target, target)
         safe_target = target.clamp(min=0)
         target_in_reach = (target >= 0) & in_reach.gather(2, safe_target[..., None]).squeeze(-1)
-        self.cooldown = self.cooldown - GAME_LOOPS_PER_STEP
-        fire = self.alive & target_in_reach & (self.cooldown <= 0)
-        self.cooldown = torch.where(fire, self.cooldown + self.max_cooldown, self.cooldown.clamp(min=0))
+        # cooldown: game loops until the weapon is ready, at the start of the step. A
+        # weapon that becomes ready within this step's 8 loops fires then, and the
+        # next shot is due max_cooldown loops later, so rates of fire are the game's.
+        fire = self.alive & target_in_reach & (self.cooldown < GAME_LOOPS_PER_STEP)
+        self.cooldown = torch.where(
+            fire,
+            self.cooldown + self.max_cooldown - GAME_LOOPS_PER_STEP,
+            (self.cooldown - GAME_LOOPS_PER_STEP).clamp(min=0),
+        )
         self.fired_at = torch.where(fire, target, -1)
 
         # 4. damage: shields first, armor per hit on hit points
@@ -313,7 +319,8 @@ class Battle:
         incoming_hits = torch.zeros_like(self.health).scatter_add_(1, safe_target, hits)
         absorbed = torch.minimum(self.shield, incoming)
         through = incoming - absorbed
-        hits_through = incoming_hits * through / incoming.clamp(min=1e-6)
+        # hits that reach hit points, each reduced by armor (exact for one attacker)
+        hits_through = torch.ceil(incoming_hits * through / incoming.clamp(min=1e-6) - 1e-4).clamp(min=0)
         health_loss = torch.minimum((through - self.armor * hits_through).clamp(min=0), self.health)
         self.shield = self.shield - absorbed
         self.health = self.health - health_loss
