@@ -18,11 +18,12 @@ episode ends and partial resets instead of none. The policy (action sampling) is
 inside the timed loop, as in a collector; its share is reported separately
 (``policy_ms_per_step``) together with the env-only rate.
 
-Run from the repository root (about 40 s with the defaults on a 2-core CPU)::
+Run from the repository root (about 20 s with the defaults on an idle 2-core CPU)::
 
     .venv/bin/python benchmarks/env_throughput.py
     .venv/bin/python benchmarks/env_throughput.py --map 2s3z --num-envs 1 64 1024 4096 --threads 1 2 --seconds 2
     .venv/bin/python benchmarks/env_throughput.py --no-validate --json      # one JSON object per line
+    .venv/bin/python benchmarks/env_throughput.py --num-envs 4096 --repeat 5  # median of 5 windows
     .venv/bin/python benchmarks/env_throughput.py --device cuda --num-envs 4096 32768 --threads 1
 """
 
@@ -49,17 +50,34 @@ MASK_KEY = ("agents", "action_mask")
 ACTION_KEY = ("agents", "action")
 
 
+def _cpu_snapshot():
+    """(busy CPU seconds of the whole machine, steal seconds, this process's CPU seconds), Linux only."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    hz = os.sysconf("SC_CLK_TCK")
+    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq) / hz, steal / hz, time.process_time()
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
 
 
 def _run_steps(env, td, n_steps: int, generator: torch.Generator):
-    """Runs ``n_steps`` collector-style steps; returns (td, seconds, policy_seconds, resets)."""
+    """Runs ``n_steps`` collector-style steps.
+
+    Returns (td, seconds, policy_seconds, resets, load), ``load`` being the other
+    processes' CPU use during the window (or None where /proc/stat is missing).
+    """
     device = env.device
     resets = torch.zeros((), dtype=torch.long, device=device)
     policy_s = 0.0
     _sync(device)
+    cpu0 = _cpu_snapshot()
     start = time.perf_counter()
     for _ in range(n_steps):
         t0 = time.perf_counter()
@@ -68,7 +86,14 @@ def _run_steps(env, td, n_steps: int, generator: torch.Generator):
         out, td = env.step_and_maybe_reset(td)
         resets += out.get(("next", "done")).sum()
     _sync(device)
-    return td, time.perf_counter() - start, policy_s, int(resets)
+    elapsed = time.perf_counter() - start
+    cpu1 = _cpu_snapshot()
+    load = None
+    if cpu0 is not None and cpu1 is not None and elapsed > 0:
+        # other processes' CPU use and hypervisor steal during the window, in cores
+        others = ((cpu1[0] - cpu0[0]) - (cpu1[2] - cpu0[2])) / elapsed
+        load = {"others_cpu_cores": max(others, 0.0), "steal_cores": (cpu1[1] - cpu0[1]) / elapsed}
+    return td, elapsed, policy_s, int(resets), load
 
 
 def _stagger(env, generator: torch.Generator) -> None:
@@ -86,7 +111,7 @@ def _stagger(env, generator: torch.Generator) -> None:
 
 
 def bench_one(env, threads: int, seconds: float, warmup: int, min_steps: int, seed: int,
-              stagger: bool = True) -> dict:
+              stagger: bool = True, repeat: int = 1) -> dict:
     torch.set_num_threads(threads)
     generator = torch.Generator(device=env.device).manual_seed(seed)
     env.set_seed(seed)
@@ -94,10 +119,16 @@ def bench_one(env, threads: int, seconds: float, warmup: int, min_steps: int, se
     if stagger:
         _stagger(env, generator)
     # warm-up (also the calibration of the step count)
-    td, warm_s, _, _ = _run_steps(env, td, warmup, generator)
+    td, warm_s, _, _, _ = _run_steps(env, td, warmup, generator)
     per_step = max(warm_s / max(warmup, 1), 1e-6)
     n_steps = max(min_steps, math.ceil(seconds / per_step))
-    td, elapsed, policy_s, resets = _run_steps(env, td, n_steps, generator)
+    windows = []
+    for _ in range(max(repeat, 1)):
+        td, *window = _run_steps(env, td, n_steps, generator)
+        windows.append(window)
+    # the median window (by time) when repeated
+    order = sorted(range(len(windows)), key=lambda i: windows[i][0])
+    elapsed, policy_s, resets, load = windows[order[len(order) // 2]]
     env_steps = env.num_envs * n_steps
     env_only_s = max(elapsed - policy_s, 1e-12)
     return {
@@ -117,6 +148,12 @@ def bench_one(env, threads: int, seconds: float, warmup: int, min_steps: int, se
         "env_only_steps_per_s": env_steps / env_only_s,
         "resets": resets,
         "resets_per_s": resets / elapsed,
+        # CPU used by other processes / stolen by the hypervisor during the timed window
+        # (cores; None off Linux): a busy machine makes the figures, threads=2 above all, unreliable
+        "others_cpu_cores": None if load is None else load["others_cpu_cores"],
+        "steal_cores": None if load is None else load["steal_cores"],
+        "repeat": len(windows),
+        "env_steps_per_s_windows": [env_steps / w[0] for w in windows],
     }
 
 
@@ -136,6 +173,7 @@ def print_table(rows: list[dict]) -> None:
         ("env_only_steps_per_s", "env-only steps/s", _fmt),
         ("resets", "resets", str),
         ("resets_per_s", "resets/s", _fmt),
+        ("others_cpu_cores", "other load", lambda x: "n/a" if x is None else f"{x:.2f}"),
     ]
     cells = [[f(r[k]) for k, _, f in cols] for r in rows]
     widths = [max(len(h), *(len(c[i]) for c in cells)) for i, (_, h, _) in enumerate(cols)]
@@ -147,13 +185,16 @@ def print_table(rows: list[dict]) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog=__doc__.split("\n", 1)[1])
     parser.add_argument("--map", default="2s3z", help=f"one of {sorted(tma.MAPS)}")
     parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 64, 1024, 4096])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch.set_num_threads values")
     parser.add_argument("--seconds", type=float, default=2.0, help="target timed seconds per configuration")
     parser.add_argument("--warmup", type=int, default=5, help="untimed warm-up steps (also used to calibrate)")
     parser.add_argument("--min-steps", type=int, default=10, help="timed steps at least")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="timed windows per configuration; the median one is reported")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-validate", action="store_true",
@@ -162,8 +203,8 @@ def main(argv=None) -> int:
                         help="start every battle at step 0 (a short window then sees few or no resets)")
     parser.add_argument("--json", action="store_true", help="print one JSON object per configuration per line")
     args = parser.parse_args(argv)
-    if any(n < 1 for n in args.num_envs) or any(t < 1 for t in args.threads):
-        parser.error("--num-envs and --threads must be >= 1")
+    if any(n < 1 for n in args.num_envs) or any(t < 1 for t in args.threads) or args.repeat < 1:
+        parser.error("--num-envs, --threads and --repeat must be >= 1")
 
     rows = []
     for num_envs in args.num_envs:
@@ -171,7 +212,7 @@ def main(argv=None) -> int:
                            validate_actions=not args.no_validate)
         for threads in args.threads:
             row = bench_one(env, threads, args.seconds, args.warmup, args.min_steps, args.seed,
-                            stagger=not args.no_stagger)
+                            stagger=not args.no_stagger, repeat=args.repeat)
             rows.append(row)
             if args.json:
                 print(json.dumps(row), flush=True)
@@ -181,6 +222,10 @@ def main(argv=None) -> int:
         print(f"map {r0['map']} ({r0['n_agents']} agents), device {r0['device']}, "
               f"validate_actions={r0['validate_actions']}, stagger={r0['stagger']}, torch {torch.__version__}, {os.cpu_count()} CPUs")
         print_table(rows)
+        busy = [r for r in rows if (r["others_cpu_cores"] or 0) + (r["steal_cores"] or 0) > 0.2]
+        if busy:
+            print(f"warning: other processes used CPU during {len(busy)} configuration(s) ('other load' in cores); "
+                  "rerun on an idle machine for reliable figures")
     return 0
 
 

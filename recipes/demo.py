@@ -6,9 +6,10 @@ about 50%), and a focus-fire policy. Example::
 
     python recipes/demo.py --map 2s3z --battles 1000 --seed 0
 
-Prints win / draw-or-loss / timeout rates with 95% confidence intervals, the mean
-return (a perfect win returns 20) and the wall time, and with ``--json PATH`` writes
-the same figures as JSON (atomically).
+Prints win and timeout rates with 95% confidence intervals, the mean return (a
+perfect win returns 20) and the wall time; with ``--json PATH`` it writes the same
+figures as JSON (atomically), and it saves an animated GIF of one focus-fire battle
+(``--gif``, empty to skip).
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ import time
 import torch
 
 import torchrl_marl_attack as tma
+from torchrl.envs.utils import step_mdp
+
+from torchrl_marl_attack.envs import BattleRecorder
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import FocusFirePolicy, RandomLegalPolicy
 
@@ -41,6 +45,23 @@ def run(map_name: str, battles: int, seed: int, device: str) -> dict:
     return rows
 
 
+@torch.no_grad()
+def record(map_name: str, seed: int, path: str) -> None:
+    """Plays one focus-fire battle and saves it as an animated GIF."""
+    env = tma.make_env(map_name, num_envs=1, seed=seed)
+    policy = FocusFirePolicy.for_env(env)
+    recorder = BattleRecorder(env.battle)
+    td = env.reset()
+    recorder.capture()
+    while True:
+        td = env.step(policy(td))
+        recorder.capture()
+        if td["next", "done"].all():
+            break
+        td = step_mdp(td)
+    recorder.save_gif(path, fps=6)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--map", default="2s3z", help=f"one of {sorted(tma.MAPS)}")
@@ -48,6 +69,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", default=None, help="also write the results to this JSON file")
+    parser.add_argument("--gif", default="outputs/demo/focus_fire_{map}.gif",
+                        help="where to save a GIF of one focus-fire battle ('' to skip)")
     args = parser.parse_args(argv)
     torch.manual_seed(args.seed)
     rows = run(args.map, args.battles, args.seed, args.device)
@@ -59,6 +82,10 @@ def main(argv=None) -> int:
         rlo, rhi = r["mean_return_ci95"]
         print(f"| {name} | {r['win_rate']:.1%} ({lo:.1%}-{hi:.1%}) | {r['mean_return']:.2f} ({rlo:.2f}-{rhi:.2f}) "
               f"| {r['timeout_rate']:.1%} | {r['mean_length']:.1f} | {r['wall_s']:.1f} s |")
+    if args.gif:
+        path = args.gif.format(map=args.map)
+        record(args.map, args.seed, path)
+        print(f"\nA focus-fire battle, animated: {path}")
     if args.json:
         folder = os.path.dirname(os.path.abspath(args.json))
         os.makedirs(folder, exist_ok=True)

@@ -100,6 +100,36 @@ def test_partial_reset_through_torchrl():
     assert (after[:, :, layout.index("last_action/0")] == 1).all()
 
 
+def test_partial_reset_recomputes_exactly_what_a_full_refresh_gives():
+    from torchrl_marl_attack.envs.observations import global_state, observe
+
+    env = tma.make_env("2s3z", num_envs=32, seed=0)
+    policy = RandomLegalPolicy(seed=0)
+    td = env.reset()
+    resets = 0
+    for _ in range(150):
+        out, td = env.step_and_maybe_reset(policy(td))
+        resets += int(out["next", "done"].sum())
+        b = env.battle
+        exact = (b.pos[:, :, None] - b.pos[:, None]).norm(dim=-1)
+        assert torch.allclose(b.distances(), exact, atol=1e-5)
+        assert torch.equal(td["agents", "observation"], observe(b))
+        assert torch.equal(td["agents", "action_mask"], b.action_mask())
+        assert torch.equal(td["state"], global_state(b))
+    assert resets > 0
+
+
+def test_sample_legal_is_uniform_over_legal_actions():
+    from torchrl_marl_attack.modules import sample_legal
+
+    mask = torch.tensor([[True, False, True, True, False]]).expand(30000, 5)
+    counts = torch.bincount(sample_legal(mask, torch.Generator().manual_seed(0)), minlength=5)
+    assert counts[1] == 0 and counts[4] == 0
+    assert ((counts[[0, 2, 3]] / 30000.0 - 1 / 3).abs() < 0.02).all()
+    with pytest.raises(ValueError, match="at least one legal"):
+        sample_legal(torch.zeros(2, 3, dtype=torch.bool))
+
+
 def test_terminated_truncated_and_won_flags():
     env = tma.make_env("2s3z", num_envs=32, seed=0)
     td = env.rollout(130, RandomLegalPolicy(seed=0), break_when_any_done=False)

@@ -201,6 +201,7 @@ class Battle:
         self.steps = torch.zeros(B, dtype=torch.long, device=self.device)
         self.won = torch.zeros(B, dtype=torch.bool, device=self.device)
         self.finished = torch.zeros(B, dtype=torch.bool, device=self.device)
+        self._distance_cache = None
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: torch.Tensor | None = None) -> None:
@@ -233,10 +234,22 @@ class Battle:
 
     # ------------------------------------------------------------------ queries
     def distances(self) -> torch.Tensor:
-        """Centre-to-centre distances between all units, [B, U, U]."""
-        # explicit differences: cdist's matrix-product shortcut is not exact enough
-        # for reach tests at the boundary
-        return (self.pos[:, :, None, :] - self.pos[:, None, :, :]).norm(dim=-1)
+        """Centre-to-centre distances between all units, [B, U, U].
+
+        Cached until the positions change (a new ``pos`` tensor, or an in-place
+        write to it). Computed from explicit differences: ``cdist``'s
+        matrix-product shortcut is not exact enough for reach tests at the boundary.
+        """
+        cached = self._distance_cache
+        if cached is not None and cached[0] is self.pos and cached[1] == self.pos._version:
+            return cached[2]
+        dist = _pairwise_distances(self.pos)
+        self._distance_cache = (self.pos, self.pos._version, dist)
+        return dist
+
+    def select(self, index: torch.Tensor) -> "BattleView":
+        """A read-only view of the battles ``index`` (1-D long), for features of a subset."""
+        return BattleView(self, index)
 
     def action_mask(self, dist: torch.Tensor | None = None) -> torch.Tensor:
         """SMAC's available actions for every ally, [B, n_agents, n_actions] bool.
@@ -362,14 +375,22 @@ class Battle:
 
         StarCraft units collide; one relaxation pass per step keeps them from
         stacking on one spot, which would otherwise concentrate fire unnaturally.
+        Works on x and y planes to avoid [B, U, U, 2] temporaries.
         """
-        diff = pos[:, :, None, :] - pos[:, None, :, :]  # [B, U, U, 2], from j to i
-        dist = diff.norm(dim=-1)
+        x, y = pos[..., 0], pos[..., 1]
+        dx = x[:, :, None] - x[:, None, :]  # from j to i
+        dy = y[:, :, None] - y[:, None, :]
+        dist = (dx * dx + dy * dy).sqrt()
         both_alive = self.alive[:, :, None] & self.alive[:, None, :]
         overlap = ((self._min_gap - dist).clamp(min=0) * both_alive).masked_fill(self._eye, 0.0)
-        # coincident units separate along a fixed per-pair direction
-        direction = torch.where((dist > 1e-6)[..., None], diff / dist.clamp(min=1e-6)[..., None], self._tie_direction)
-        pos = pos + 0.5 * (overlap[..., None] * direction).sum(2)
+        apart = dist > 1e-6
+        weight = torch.where(apart, overlap / dist.clamp(min=1e-6), 0.0)
+        push_x, push_y = (weight * dx).sum(2), (weight * dy).sum(2)
+        tied = overlap * ~apart
+        if bool(tied.any()):  # units on the very same spot separate along a fixed direction
+            tie = (tied[..., None] * self._tie_direction).sum(2)
+            push_x, push_y = push_x + tie[..., 0], push_y + tie[..., 1]
+        pos = pos + 0.5 * torch.stack([push_x, push_y], -1)
         return torch.minimum(torch.maximum(pos, torch.zeros_like(self.field_size)), self.field_size)
 
     # ------------------------------------------------------------------ orders
@@ -422,3 +443,34 @@ class Battle:
         move = torch.where(walking[..., None], to_goal / torch.maximum(goal_dist, self.step_length[:, None]), 0.0)
         hold = (target < 0) & ~walking
         return target, move, hold
+
+
+def _pairwise_distances(pos: torch.Tensor) -> torch.Tensor:
+    """[B, U, 2] -> [B, U, U] Euclidean distances, on x and y planes."""
+    x, y = pos[..., 0], pos[..., 1]
+    dx = x[:, :, None] - x[:, None, :]
+    dy = y[:, :, None] - y[:, None, :]
+    return (dx * dx + dy * dy).sqrt()
+
+
+class BattleView:
+    """The battles ``index`` of a :class:`Battle`, read-only: what feature functions need.
+
+    Dynamic state is sliced once; static unit tables come from the battle. Used to
+    compute observations of just the battles that were reset.
+    """
+
+    _DYNAMIC = ("pos", "health", "shield", "cooldown", "since_damaged", "alive", "last_action", "won")
+
+    def __init__(self, battle: Battle, index: torch.Tensor):
+        self._battle = battle
+        for name in self._DYNAMIC:
+            setattr(self, name, getattr(battle, name)[index])
+        self.batch_size = int(index.numel())
+        self._distance_cache = None
+
+    def __getattr__(self, name):  # static tables (max_health, radius, map, config, ...)
+        return getattr(self._battle, name)
+
+    distances = Battle.distances
+    action_mask = Battle.action_mask

@@ -105,67 +105,102 @@ def _type_one_hot(battle: Battle, units: slice) -> torch.Tensor | None:
     return torch.nn.functional.one_hot(battle.type_index[units], n_types).float()
 
 
-def observe(battle: Battle, last_action: bool = True, agent_id: bool = True, dist: torch.Tensor | None = None) -> torch.Tensor:
-    """Every ally's observation, [B, n_agents, obs_dim], values in [-1, 1]."""
+def observe(
+    battle: Battle,
+    last_action: bool = True,
+    agent_id: bool = True,
+    dist: torch.Tensor | None = None,
+    mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Every ally's observation, [B, n_agents, obs_dim], values in [-1, 1].
+
+    ``dist`` and ``mask`` may be passed when the caller has them already. Each
+    feature is computed as a contiguous [B, A, K] plane and every block is
+    interleaved into the output with one copy: writing 1-wide strided slices
+    feature by feature is several times slower.
+    """
     A, E, B = battle.n_agents, battle.n_enemies, battle.batch_size
     sight = battle.config.sight_range
+    dev = battle.device
     if dist is None:
         dist = battle.distances()
+    if mask is None:
+        mask = battle.action_mask(dist)
     alive = battle.alive
     alive_a = alive[:, :A]
-    pos_a = battle.pos[:, :A]
     hp = battle.health / battle.max_health
     sh = battle.shield / battle.max_shield.clamp(min=1e-6)
     ally_shield = bool(battle.max_shield[:A].max() > 0)
     enemy_shield = bool(battle.max_shield[A:].max() > 0)
-    mask = battle.action_mask(dist)
+    T = len(battle.map.unit_types) if len(battle.map.unit_types) > 1 else 0
+    fe, fa, fo = 5 + enemy_shield + T, 5 + ally_shield + T, 1 + ally_shield + T
+    base = 4 + E * fe + (A - 1) * fa + fo
+    size = base + (battle.n_actions if last_action else 0) + (A if agent_id else 0)
+    out = torch.empty(B, A, size, device=dev)
+    x, y = battle.pos[..., 0], battle.pos[..., 1]
+    xa, ya = x[:, :A, None], y[:, :A, None]
+    out[..., 0:4] = mask[..., 2:6] & alive_a[..., None]
 
-    move = mask[..., 2:6].float()
-
-    # enemies, [B, A, E, *]
+    # enemies: planes [K, B, A, E]; zero beyond sight or dead
+    planes = torch.empty(fe, B, A, E, device=dev)
     d_e = dist[:, :A, A:]
-    rel_e = (battle.pos[:, None, A:] - pos_a[:, :, None]) / sight
-    vis_e = (d_e < sight) & alive[:, None, A:]
-    parts = [mask[..., 6:].float()[..., None], (d_e / sight)[..., None], rel_e, hp[:, None, A:, None].expand(B, A, E, 1)]
+    planes[0] = mask[..., 6:]
+    torch.div(d_e, sight, out=planes[1])
+    torch.div(x[:, None, A:] - xa, sight, out=planes[2])
+    torch.div(y[:, None, A:] - ya, sight, out=planes[3])
+    planes[4] = hp[:, None, A:]
+    k = 5
     if enemy_shield:
-        parts.append(sh[:, None, A:, None].expand(B, A, E, 1))
-    types = _type_one_hot(battle, slice(A, None))
-    if types is not None:
-        parts.append(types.expand(B, A, E, -1))
-    enemy_feats = torch.cat(parts, -1) * vis_e[..., None]
+        planes[5] = sh[:, None, A:]
+        k = 6
+    if T:
+        planes[k : k + T] = torch.nn.functional.one_hot(battle.type_index[A:], T).float().T[:, None, None, :]
+    planes.mul_((d_e < sight) & alive[:, None, A:] & alive_a[..., None])
+    out[..., 4 : 4 + E * fe].unflatten(-1, (E, fe)).copy_(planes.permute(1, 2, 3, 0))
 
-    # other allies, [B, A, A-1, *], in agent order without the observer
-    others = battle._other_allies  # [A, A-1]
+    # other allies, in agent order without the observer: planes [K, B, A, A-1]
     if A > 1:
+        others = battle._other_allies
+        flat = others.flatten()
+        pick = lambda t: t.index_select(1, flat).view(B, A, A - 1)  # noqa: E731
+        planes = torch.empty(fa, B, A, A - 1, device=dev)
         d_o = dist[:, :A, :A].gather(2, others.expand(B, A, A - 1))
-        pos_o = pos_a[:, others]  # [B, A, A-1, 2]
-        rel_o = (pos_o - pos_a[:, :, None]) / sight
-        vis_o = (d_o < sight) & alive_a[:, others]
-        parts = [torch.ones_like(d_o)[..., None], (d_o / sight)[..., None], rel_o, hp[:, :A][:, others][..., None]]
+        planes[0] = 1.0
+        torch.div(d_o, sight, out=planes[1])
+        torch.div(pick(x[:, :A]) - xa, sight, out=planes[2])
+        torch.div(pick(y[:, :A]) - ya, sight, out=planes[3])
+        planes[4] = pick(hp[:, :A])
+        k = 5
         if ally_shield:
-            parts.append(sh[:, :A][:, others][..., None])
-        types = _type_one_hot(battle, slice(0, A))
-        if types is not None:
-            parts.append(types[others].expand(B, A, A - 1, -1))
-        ally_feats = torch.cat(parts, -1) * vis_o[..., None]
-    else:
-        ally_feats = pos_a.new_zeros(B, A, 0, 0)
+            planes[5] = pick(sh[:, :A])
+            k = 6
+        if T:
+            types = torch.nn.functional.one_hot(battle.type_index[:A], T).float()
+            planes[k : k + T] = types[others].permute(2, 0, 1)[:, None]
+        planes.mul_((d_o < sight) & pick(alive_a) & alive_a[..., None])
+        out[..., 4 + E * fe : base - fo].unflatten(-1, (A - 1, fa)).copy_(planes.permute(1, 2, 3, 0))
 
-    own = [hp[:, :A, None]]
+    # own features
+    planes = torch.empty(fo, B, A, device=dev)
+    planes[0] = hp[:, :A]
+    k = 1
     if ally_shield:
-        own.append(sh[:, :A, None])
-    types = _type_one_hot(battle, slice(0, A))
-    if types is not None:
-        own.append(types.expand(B, A, -1))
-    own = torch.cat(own, -1)
+        planes[1] = sh[:, :A]
+        k = 2
+    if T:
+        planes[k : k + T] = torch.nn.functional.one_hot(battle.type_index[:A], T).float().T[:, None, :]
+    planes.mul_(alive_a)
+    out[..., base - fo : base].copy_(planes.permute(1, 2, 0))
 
-    obs = torch.cat([move, enemy_feats.flatten(2), ally_feats.flatten(2), own], -1) * alive_a[..., None]
-    extras = [obs]
+    c = base
     if last_action:
-        extras.append(torch.nn.functional.one_hot(battle.last_action, battle.n_actions).float())
+        block = out[..., c : c + battle.n_actions]
+        block.zero_()
+        block.scatter_(-1, battle.last_action[..., None], 1.0)
+        c += battle.n_actions
     if agent_id:
-        extras.append(torch.eye(A, device=battle.device).expand(B, A, A))
-    return torch.cat(extras, -1) if len(extras) > 1 else obs
+        out[..., c : c + A] = torch.eye(A, device=dev)
+    return out
 
 
 def state_size(battle: Battle) -> int:

@@ -125,9 +125,32 @@ class CombatScenario(BaseScenario):
         self.reset_where(mask)
 
     def reset_where(self, mask: torch.Tensor | None) -> None:
-        """Vectorised reset of the battles where ``mask`` is True (all if None)."""
-        self.battle.reset(mask)
-        self._refresh()
+        """Vectorised reset of the battles where ``mask`` is True (all if None).
+
+        Only the reset battles' observations, masks and state are recomputed;
+        the cached tensors are replaced, not written in place, because the last
+        step's outputs may still be referenced (they are its "next" values).
+        """
+        b = self.battle
+        if mask is None or not hasattr(self, "obs"):
+            b.reset(mask)
+            self._refresh()
+            return
+        mask = mask.reshape(b.batch_size).to(device=b.device, dtype=torch.bool)
+        index = mask.nonzero().squeeze(1)
+        before = b.distances()  # cached: the distances of the battles that go on
+        b.reset(mask)
+        if index.numel() == 0:
+            b._distance_cache = (b.pos, b.pos._version, before)
+            return
+        view = b.select(index)
+        dist = view.distances()
+        sub_mask = view.action_mask(dist)
+        self.obs = self.obs.index_put((index,), observe(view, self.last_action_obs, self.agent_id_obs, dist, sub_mask))
+        self.mask = self.mask.index_put((index,), sub_mask)
+        self.state = self.state.index_put((index,), global_state(view))
+        b._distance_cache = (b.pos, b.pos._version, before.index_put((index,), dist))
+        self._sync_vmas_positions()
 
     # ------------------------------------------------------------- stepping
     def process_action(self, agent: Agent) -> None:
@@ -141,14 +164,19 @@ class CombatScenario(BaseScenario):
         self._refresh()
 
     def _refresh(self) -> None:
-        """Recomputes the cached observations and mirrors positions into VMAS."""
+        """Recomputes the cached observations, masks and state of every battle."""
         b = self.battle
         dist = b.distances()
-        self.obs = observe(b, self.last_action_obs, self.agent_id_obs, dist=dist)
         self.mask = b.action_mask(dist)
+        self.obs = observe(b, self.last_action_obs, self.agent_id_obs, dist=dist, mask=self.mask)
         self.state = global_state(b)
+        self._sync_vmas_positions()
+
+    def _sync_vmas_positions(self) -> None:
+        """Mirrors unit positions into the VMAS entities (VMAS worlds are centred on 0)."""
+        b = self.battle
         for u, agent in enumerate(self.world.agents):
-            agent.state.pos = b.pos[:, u] - b.field_size / 2  # VMAS worlds are centred on 0
+            agent.state.pos = b.pos[:, u] - b.field_size / 2
 
     # ------------------------------------------------------------- VMAS queries
     def observation(self, agent: Agent) -> torch.Tensor:

@@ -1,8 +1,8 @@
 """The combat scenario as a TorchRL environment.
 
-:class:`CombatEnv` drives the VMAS :class:`~torchrl_marl_attack.envs.scenario.CombatScenario`
-through VMAS's own ``Environment`` for stepping and exposes TorchRL's multi-agent key
-layout:
+:class:`CombatEnv` owns a VMAS ``Environment`` over
+:class:`~torchrl_marl_attack.envs.scenario.CombatScenario`, steps the scenario's
+batched battle directly, and exposes TorchRL's multi-agent key layout:
 
 =====================================  ==========================================
 key                                    value
@@ -186,9 +186,14 @@ class CombatEnv(EnvBase):
         action = tensordict.get(("agents", "action"))
         if self.validate_actions:
             self._check_actions(action)
-        action = action.to(self.device)
-        self.vmas_env.step([action[:, i : i + 1].float() for i in range(self.n_agents)])
-        result = self.scenario.last_step
+        # The scenario's batched step, without VMAS's Environment.step around it:
+        # that wrapper converts actions agent by agent and clones every
+        # observation and info per agent, which this env does not use.
+        sc = self.scenario
+        sc._pending.copy_(action)
+        sc.post_step()
+        self.vmas_env.steps += 1
+        result = sc.last_step
         out = self._observation_td()
         terminated, truncated = result["terminated"][:, None], result["truncated"][:, None]
         out.update(
