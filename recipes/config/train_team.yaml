@@ -1,0 +1,59 @@
+# Recurrent QMIX (or VDN) on the combat scenario. Every number of the run lives here.
+# python recipes/train_team.py map=3m total_steps=200000     (Hydra overrides)
+map: 2s3z
+seed: 0
+device: cpu
+threads: 2                  # torch threads (the machine has 2 cores)
+
+env:
+  num_envs: 32              # parallel battles collected at once
+  rollout_length: 40        # env steps per env per collector batch
+
+network:
+  recurrent: true           # GRU agent network (pymarl's RNNAgent); false: MLP
+  hidden_size: 64
+mixer:
+  kind: qmix                # qmix | vdn
+  embed_dim: 32
+
+loss:
+  gamma: 0.99
+  double_q: true
+
+optim:
+  lr: 0.0005                # RMSprop as pymarl
+  alpha: 0.99
+  eps: 0.00001
+  grad_clip: 10.0
+
+buffer:
+  episodes: 5000            # replay capacity in episodes
+  batch_episodes: 32        # episodes per update
+  updates_per_episode: 1.0  # pymarl: one update per collected episode
+  warmup_episodes: 32
+
+exploration:
+  eps_start: 1.0
+  eps_end: 0.05
+  anneal_steps: 50000
+
+target_update_interval: 200 # updates between hard target updates (pymarl: 200 episodes)
+total_steps: 2000000        # env steps over all parallel battles (pymarl's t_env)
+eval:
+  interval: 50000           # env steps between greedy evaluations
+  episodes: 128
+  stop_win_rate: 0.99       # stop early once an evaluation reaches this (null: never)
+
+logger:
+  backend: csv              # csv | tensorboard | wandb
+  exp_name: qmix
+output_dir: outputs/train_team/${map}_seed${seed}
+resume: true                # continue from output_dir/last.pt when it exists
+checkpoint_interval: 50000
+
+hydra:
+  run:
+    dir: ${output_dir}
+  output_subdir: null
+  job:
+    chdir: false

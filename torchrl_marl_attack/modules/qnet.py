@@ -1,0 +1,172 @@
+"""The agents' shared Q-network, QMIX's mixers, and the acting policies built on them.
+
+:class:`AgentQNetwork` is pymarl's ``RNNAgent`` as a TensorDict module: one network
+shared by all agents (the agent id is part of the observation), Linear-ReLU, a GRU
+with hidden size 64 (or an MLP with ``recurrent=False``), Linear to one Q-value per
+action. It runs in two modes:
+
+* step by step while acting: it reads ``("agents", "observation")`` and the hidden
+  state ``("agents", "rnn_hidden")`` and writes ``("agents", "action_value")`` and
+  ``("next", "agents", "rnn_hidden")``, so that TorchRL's ``step_mdp`` carries the
+  state from step to step; :meth:`AgentQNetwork.make_primer` gives the env the
+  ``TensorDictPrimer`` that puts a zero state into every reset;
+* over whole sequences while training: :meth:`AgentQNetwork.unroll` runs the GRU
+  over ``[B, T, n_agents, obs]`` from a zero state, as pymarl does on episodes.
+
+Why not ``torchrl.modules.GRUModule``: it expects time as the last batch dimension
+and ``is_init`` beside its input, while multi-agent data is ``[B, T, n_agents]``
+with ``is_init`` at the root; reshaping both ways on every call costs more code than
+this small module. Mixers are TorchRL's own (:func:`make_mixer`).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Compose, EnvBase, InitTracker, TensorDictPrimer, TransformedEnv
+from torchrl.modules import EGreedyModule, QMixer, QValueModule, VDNMixer
+
+__all__ = ["AgentQNetwork", "make_mixer", "make_team_policy", "make_exploration", "team_env"]
+
+OBS_KEY = ("agents", "observation")
+HIDDEN_KEY = ("agents", "rnn_hidden")
+VALUE_KEY = ("agents", "action_value")
+MASK_KEY = ("agents", "action_mask")
+ACTION_KEY = ("agents", "action")
+
+
+class AgentQNetwork(TensorDictModuleBase):
+    """Shared per-agent Q-network (GRU by default), pymarl's ``RNNAgent``.
+
+    Args:
+        obs_dim: observation size (96 for 2s3z).
+        n_actions: number of actions (11 for 2s3z).
+        n_agents: number of agents, for the hidden-state spec.
+        hidden_size: width of the hidden layer and the GRU (pymarl: 64).
+        recurrent: GRU if True, else a two-layer MLP.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> net = AgentQNetwork(obs_dim=96, n_actions=11, n_agents=5)
+        >>> td = TensorDict({"agents": {"observation": torch.zeros(4, 5, 96)}}, [4])
+        >>> net(td)["agents", "action_value"].shape
+        torch.Size([4, 5, 11])
+        >>> net.unroll(torch.zeros(2, 7, 5, 96)).shape     # [B, T, agents, actions]
+        torch.Size([2, 7, 5, 11])
+    """
+
+    def __init__(self, obs_dim: int, n_actions: int, n_agents: int, hidden_size: int = 64, recurrent: bool = True):
+        super().__init__()
+        self.obs_dim, self.n_actions, self.n_agents = obs_dim, n_actions, n_agents
+        self.hidden_size, self.recurrent = hidden_size, recurrent
+        self.fc1 = nn.Linear(obs_dim, hidden_size)
+        if recurrent:
+            self.rnn = nn.GRU(hidden_size, hidden_size, batch_first=True)
+        else:
+            self.rnn = nn.Sequential(nn.Linear(hidden_size, hidden_size), nn.ReLU())
+        self.fc2 = nn.Linear(hidden_size, n_actions)
+        self.in_keys = [OBS_KEY, HIDDEN_KEY, "is_init"] if recurrent else [OBS_KEY]
+        self.out_keys = [VALUE_KEY, ("next", *HIDDEN_KEY)] if recurrent else [VALUE_KEY]
+
+    def config(self) -> dict:
+        """The constructor arguments (checkpoint metadata)."""
+        return dict(obs_dim=self.obs_dim, n_actions=self.n_actions, n_agents=self.n_agents,
+                    hidden_size=self.hidden_size, recurrent=self.recurrent)
+
+    def make_primer(self) -> TensorDictPrimer | None:
+        """The transform that gives the env a zero GRU state (None for the MLP)."""
+        if not self.recurrent:
+            return None
+        spec = Composite(
+            agents=Composite(rnn_hidden=Unbounded(shape=(self.n_agents, self.hidden_size)), shape=(self.n_agents,))
+        )
+        return TensorDictPrimer(spec, reset_key="_reset", expand_specs=True)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(OBS_KEY)
+        x = torch.relu(self.fc1(obs))
+        if self.recurrent:
+            hidden = tensordict.get(HIDDEN_KEY, None)
+            if hidden is None:
+                hidden = torch.zeros(*obs.shape[:-1], self.hidden_size, device=obs.device, dtype=obs.dtype)
+            is_init = tensordict.get("is_init", None)
+            if is_init is not None:  # a new battle starts from a zero state: [*B, 1] -> [*B, 1, 1]
+                hidden = torch.where(is_init.unsqueeze(-1), 0.0, hidden)
+            flat = x.reshape(-1, 1, self.hidden_size)
+            out, h = self.rnn(flat, hidden.reshape(1, -1, self.hidden_size).contiguous())
+            x = out.reshape(*obs.shape[:-1], self.hidden_size)
+            tensordict.set(("next", *HIDDEN_KEY), h.reshape(*obs.shape[:-1], self.hidden_size))
+        else:
+            x = self.rnn(x)
+        tensordict.set(VALUE_KEY, self.fc2(x))
+        return tensordict
+
+    def unroll(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q-values over whole sequences from a zero state: [B, T, A, obs] -> [B, T, A, n_actions]."""
+        B, T, A, _ = obs.shape
+        x = torch.relu(self.fc1(obs))
+        if self.recurrent:
+            seq = x.permute(0, 2, 1, 3).reshape(B * A, T, self.hidden_size)
+            out, _ = self.rnn(seq)
+            x = out.reshape(B, A, T, self.hidden_size).permute(0, 2, 1, 3)
+        else:
+            x = self.rnn(x)
+        return self.fc2(x)
+
+
+def make_mixer(kind: str, n_agents: int, state_dim: int, embed_dim: int = 32, device="cpu") -> TensorDictModule:
+    """TorchRL's ``QMixer`` or ``VDNMixer`` as a TensorDict module on ``"state"``.
+
+    Reads ``("agents", "chosen_action_value")`` [*B, n_agents, 1] (and ``"state"``
+    for QMIX) and writes ``"chosen_action_value"`` [*B, 1], the team's Q_total.
+    """
+    if kind == "qmix":
+        mixer = QMixer(state_shape=(state_dim,), mixing_embed_dim=embed_dim, n_agents=n_agents, device=device)
+        in_keys = [("agents", "chosen_action_value"), "state"]
+    elif kind == "vdn":
+        mixer = VDNMixer(n_agents=n_agents, device=device)
+        in_keys = [("agents", "chosen_action_value")]
+    else:
+        raise ValueError(f"unknown mixer {kind!r}; choose 'qmix' or 'vdn'")
+    return TensorDictModule(mixer, in_keys=in_keys, out_keys=["chosen_action_value"])
+
+
+def make_team_policy(qnet: AgentQNetwork) -> TensorDictSequential:
+    """Greedy masked policy: Q-network then TorchRL's ``QValueModule`` over the mask."""
+    qvalue = QValueModule(
+        action_space="categorical",
+        action_value_key=VALUE_KEY,
+        action_mask_key=MASK_KEY,
+        out_keys=[ACTION_KEY, VALUE_KEY, ("agents", "chosen_action_value")],
+    )
+    return TensorDictSequential(qnet, qvalue)
+
+
+def make_exploration(env, eps_init: float = 1.0, eps_end: float = 0.05, annealing_steps: int = 50_000) -> EGreedyModule:
+    """TorchRL's ``EGreedyModule`` over the env's action spec and mask (random = legal)."""
+    return EGreedyModule(
+        env.full_action_spec[ACTION_KEY],
+        eps_init=float(eps_init),
+        eps_end=float(eps_end),
+        annealing_num_steps=int(annealing_steps),
+        action_key=ACTION_KEY,
+        action_mask_key=MASK_KEY,
+    )
+
+
+def team_env(env: EnvBase, qnet: AgentQNetwork) -> TransformedEnv:
+    """``env`` with what the Q-network needs to act step by step.
+
+    ``InitTracker`` marks the first step of every battle (``"is_init"``) and, for the
+    GRU, a ``TensorDictPrimer`` carries ``("agents", "rnn_hidden")`` from step to
+    step and zeroes it on reset.
+    """
+    transforms = [InitTracker()]
+    primer = qnet.make_primer()
+    if primer is not None:
+        transforms.append(primer)
+    return TransformedEnv(env, Compose(*transforms))

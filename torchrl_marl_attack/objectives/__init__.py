@@ -1,0 +1,5 @@
+"""Losses, following TorchRL's LossModule conventions."""
+
+from torchrl_marl_attack.objectives.qmix import RecurrentQMixerLoss
+
+__all__ = ["RecurrentQMixerLoss"]
