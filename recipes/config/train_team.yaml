@@ -29,7 +29,7 @@ optim:
 buffer:
   episodes: 5000            # replay capacity in episodes
   batch_episodes: 32        # episodes per update
-  updates_per_episode: 1.0  # pymarl: one update per collected episode
+  updates_per_episode: 0.5  # pymarl: 1 (episode runner) to 1/8 (parallel runner of 8)
   warmup_episodes: 32
 
 exploration:

@@ -155,6 +155,7 @@ class RecurrentQMixerLoss(LossModule):
 
     def _mix(self, params, chosen: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         mixer = self.mixer_network.module
+        chosen, state = chosen.contiguous(), state.contiguous()  # TorchRL's QMixer uses .view()
         with params.to_module(self.mixer_network):
             return mixer(chosen, state) if mixer.needs_state else mixer(chosen)
 
