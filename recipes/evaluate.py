@@ -1,0 +1,76 @@
+"""Evaluate a team: N greedy battles in parallel, a summary table and ``results.json``.
+
+    python recipes/evaluate.py                                   # the shipped 2s3z team, 1000 battles
+    python recipes/evaluate.py checkpoint=outputs/train_team/3m_seed0/best.safetensors episodes=500
+    python recipes/evaluate.py episodes=200 seed=3 device=cuda
+
+``results.json`` (in ``output_dir``) holds ``win_rate``, ``mean_return``, their 95%
+confidence intervals, ``episodes`` and the run's settings; it is written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+import torchrl_marl_attack as tma
+from torchrl_marl_attack.evaluation import evaluate
+from torchrl_marl_attack.modules import make_team_policy, team_env
+from torchrl_marl_attack.pretrained import load_team, pretrained_path, read_metadata
+
+
+def resolve_checkpoint(spec: str) -> str:
+    """``pretrained:NAME`` -> the shipped file; anything else is a path."""
+    if spec.startswith("pretrained:"):
+        return pretrained_path(spec.split(":", 1)[1])
+    if not os.path.exists(spec):
+        raise FileNotFoundError(f"checkpoint {spec!r} not found; pass a .safetensors path or pretrained:qmix_2s3z")
+    return spec
+
+
+def run(cfg: DictConfig) -> dict:
+    if cfg.episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {cfg.episodes}")
+    torch.set_num_threads(int(cfg.threads))
+    path = resolve_checkpoint(str(cfg.checkpoint))
+    map_name = cfg.map or read_metadata(path)["map"]
+    parallel = min(int(cfg.parallel), int(cfg.episodes))
+    env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed)
+    team = load_team(path, env=env, device=cfg.device)  # refuses a checkpoint of another map
+    start = time.perf_counter()
+    result = evaluate(team_env(env, team.qnet), make_team_policy(team.qnet), episodes=cfg.episodes, progress=True)
+    summary = result.summary()
+    summary.update(checkpoint=str(cfg.checkpoint), map=map_name, seed=int(cfg.seed), device=str(cfg.device),
+                   wall_s=time.perf_counter() - start)
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(summary, f, indent=2)
+    os.replace(tmp, out / "results.json")
+    lo, hi = summary["win_rate_ci95"]
+    rlo, rhi = summary["mean_return_ci95"]
+    print(f"\n{map_name}, {summary['episodes']} battles, checkpoint {cfg.checkpoint}, seed {cfg.seed}\n")
+    print("| win rate (95% CI) | mean return (95% CI) | mean length | timeouts | wall |")
+    print("|---|---|---|---|---|")
+    print(f"| {summary['win_rate']:.1%} ({lo:.1%}-{hi:.1%}) | {summary['mean_return']:.2f} ({rlo:.2f}-{rhi:.2f}) "
+          f"| {summary['mean_length']:.1f} | {summary['timeout_rate']:.1%} | {summary['wall_s']:.1f} s |")
+    print(f"\nwrote {out / 'results.json'}")
+    return summary
+
+
+@hydra.main(config_path="config", config_name="evaluate", version_base=None)
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
