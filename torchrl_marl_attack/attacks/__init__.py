@@ -1,0 +1,14 @@
+"""The two-step attack: target-action policies (step 1) and, next, adversarial crafters (step 2)."""
+
+from torchrl_marl_attack.attacks.targets import (
+    TARGET_KEY,
+    DirectControl,
+    LearnedTarget,
+    LocalWorstTarget,
+    QMixWorstTarget,
+    RandomTarget,
+    TargetPolicy,
+)
+
+__all__ = ["TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
+           "TargetPolicy"]
