@@ -15,20 +15,17 @@ figures as JSON (atomically), and it saves an animated GIF of one focus-fire bat
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 import time
 
 import torch
-
-import torchrl_marl_attack as tma
 from torchrl.envs.utils import step_mdp
 
+import torchrl_marl_attack as tma
 from torchrl_marl_attack.envs import BattleRecorder
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import FocusFirePolicy, RandomLegalPolicy
+from torchrl_marl_attack.utils import atomic_json
 
 
 def run(map_name: str, battles: int, seed: int, device: str) -> dict:
@@ -87,11 +84,7 @@ def main(argv=None) -> int:
         record(args.map, args.seed, path)
         print(f"\nA focus-fire battle, animated: {path}")
     if args.json:
-        folder = os.path.dirname(os.path.abspath(args.json))
-        os.makedirs(folder, exist_ok=True)
-        with tempfile.NamedTemporaryFile("w", dir=folder, delete=False, suffix=".tmp") as f:
-            json.dump({"map": args.map, "battles": args.battles, "seed": args.seed, "results": rows}, f, indent=2)
-        os.replace(f.name, args.json)
+        atomic_json({"map": args.map, "battles": args.battles, "seed": args.seed, "results": rows}, args.json)
     return 0
 
 

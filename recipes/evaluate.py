@@ -10,10 +10,8 @@ confidence intervals, ``episodes`` and the run's settings; it is written atomica
 
 from __future__ import annotations
 
-import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,6 +23,7 @@ import torchrl_marl_attack as tma
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.pretrained import load_team, pretrained_path, read_metadata
+from torchrl_marl_attack.utils import atomic_json
 
 
 def resolve_checkpoint(spec: str) -> str:
@@ -51,11 +50,7 @@ def run(cfg: DictConfig) -> dict:
     summary.update(checkpoint=str(cfg.checkpoint), map=map_name, seed=int(cfg.seed), device=str(cfg.device),
                    wall_s=time.perf_counter() - start)
     out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(summary, f, indent=2)
-    os.replace(tmp, out / "results.json")
+    atomic_json(summary, out / "results.json")
     lo, hi = summary["win_rate_ci95"]
     rlo, rhi = summary["mean_return_ci95"]
     print(f"\n{map_name}, {summary['episodes']} battles, checkpoint {cfg.checkpoint}, seed {cfg.seed}\n")

@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -42,24 +40,7 @@ from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import AgentQNetwork, make_exploration, make_mixer, make_team_policy, team_env
 from torchrl_marl_attack.objectives import RecurrentQMixerLoss
 from torchrl_marl_attack.pretrained import save_team
-
-
-def atomic_torch_save(obj, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def atomic_json(obj, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
+from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
 def train(cfg: DictConfig) -> dict:

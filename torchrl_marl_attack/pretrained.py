@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -23,8 +22,10 @@ import torch
 from safetensors.torch import load_file, safe_open, save_file
 
 from torchrl_marl_attack.modules.qnet import AgentQNetwork, make_mixer
+from torchrl_marl_attack.utils import atomic_write
 
-__all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError"]
+__all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
+           "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary"]
 
 FORMAT = "torchrl_marl_attack.team/1"
 PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors", "qmix_3m": "qmix_3m.safetensors"}
@@ -72,16 +73,7 @@ def save_team(path, qnet: AgentQNetwork, mixer, *, map_name: str, mixer_kind: st
         "versions": _versions(),
         **(extra or {}),
     }
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-    os.close(fd)
-    try:
-        save_file(tensors, tmp, metadata={"team": json.dumps(meta)})
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata={"team": json.dumps(meta)}))
 
 
 def read_metadata(path) -> dict:
@@ -156,3 +148,76 @@ def pretrained_path(name: str) -> str:
 def load_pretrained(name: str = "qmix_2s3z", env=None, device="cpu") -> Team:
     """Loads a team shipped with the package, e.g. ``load_pretrained("qmix_2s3z")``."""
     return load_team(pretrained_path(name), env=env, device=device)
+
+
+# ---------------------------------------------------------------- adversaries
+ADVERSARY_FORMAT = "torchrl_marl_attack.adversary/1"
+PRETRAINED_ADVERSARIES = {"ow_2s3z": "ow_2s3z.safetensors", "owr_2s3z": "owr_2s3z.safetensors"}
+
+
+@dataclass
+class Adversary:
+    """A learned target policy's Q-network (OW / OWR) and its metadata."""
+
+    network: torch.nn.Module
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def victim(self) -> int:
+        return int(self.metadata["victim"])
+
+
+def make_adversary_network(obs_dim: int, n_actions: int, num_cells=(64, 64)) -> torch.nn.Module:
+    """The adversary's Q-network: TorchRL's ``MLP`` from the victim's observation to Q-values."""
+    from torchrl.modules import MLP
+
+    return MLP(in_features=obs_dim, out_features=n_actions, num_cells=list(num_cells))
+
+
+def save_adversary(path, network: torch.nn.Module, *, map_name: str, victim: int, obs_dim: int, n_actions: int,
+                   num_cells, lambda_: float, team: str, config: dict | None = None, extra: dict | None = None) -> None:
+    """Writes an adversary checkpoint (safetensors + metadata), atomically."""
+    tensors = {k: v.detach().cpu().contiguous() for k, v in network.state_dict().items()}
+    meta = {"format": ADVERSARY_FORMAT, "map": map_name, "victim": int(victim), "obs_dim": int(obs_dim),
+            "n_actions": int(n_actions), "num_cells": list(num_cells), "lambda": float(lambda_), "team": team,
+            "config": config or {}, "versions": _versions(), **(extra or {})}
+    atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata={"adversary": json.dumps(meta)}))
+
+
+def load_adversary(path, env=None, device="cpu") -> Adversary:
+    """Loads an adversary checkpoint; with ``env``, refuses one made for another map or team size."""
+    path = str(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no adversary checkpoint at {path}")
+    with safe_open(path, framework="pt") as f:
+        raw = (f.metadata() or {}).get("adversary")
+    if raw is None:
+        raise ValueError(f"{path} is not a torchrl_marl_attack adversary checkpoint (no 'adversary' metadata)")
+    meta = json.loads(raw)
+    if meta.get("format") != ADVERSARY_FORMAT:
+        raise ValueError(f"{path}: unsupported adversary format {meta.get('format')!r}")
+    if env is not None:
+        problems = []
+        if meta["map"] != env.map.name:
+            problems.append(f"it was trained on map {meta['map']!r}, the env is {env.map.name!r}")
+        if meta["obs_dim"] != env.layout.size or meta["n_actions"] != env.n_actions:
+            problems.append(f"sizes ({meta['obs_dim']} obs, {meta['n_actions']} actions) != env's "
+                            f"({env.layout.size}, {env.n_actions})")
+        if meta["victim"] >= env.n_agents:
+            problems.append(f"victim {meta['victim']} is outside the env's team of {env.n_agents}")
+        if problems:
+            raise CheckpointMismatchError(f"{path} does not fit this env: " + "; ".join(problems))
+    network = make_adversary_network(meta["obs_dim"], meta["n_actions"], meta["num_cells"]).to(device)
+    network.load_state_dict(load_file(path, device=str(device)))
+    network.eval()
+    return Adversary(network=network, metadata=meta)
+
+
+def load_pretrained_adversary(name: str = "owr_2s3z", env=None, device="cpu") -> Adversary:
+    """Loads an adversary shipped with the package, e.g. ``load_pretrained_adversary("owr_2s3z")``."""
+    if name not in PRETRAINED_ADVERSARIES:
+        raise KeyError(f"unknown pretrained adversary {name!r}; shipped: {sorted(PRETRAINED_ADVERSARIES)}")
+    path = resources.files("torchrl_marl_attack") / "checkpoints" / PRETRAINED_ADVERSARIES[name]
+    if not path.is_file():
+        raise FileNotFoundError(f"pretrained adversary {name!r} is not shipped in this installation ({path})")
+    return load_adversary(str(path), env=env, device=device)

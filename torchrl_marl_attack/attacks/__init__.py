@@ -2,6 +2,7 @@
 
 from torchrl_marl_attack.attacks.targets import (
     TARGET_KEY,
+    VICTIM_MASK_KEY,
     DirectControl,
     LearnedTarget,
     LocalWorstTarget,
@@ -11,4 +12,4 @@ from torchrl_marl_attack.attacks.targets import (
 )
 
 __all__ = ["TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
-           "TargetPolicy"]
+           "TargetPolicy", "VICTIM_MASK_KEY"]

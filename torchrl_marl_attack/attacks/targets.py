@@ -3,7 +3,8 @@
 Each target policy is a TensorDict module with one job: read what it needs about the
 victim (its action mask, its Q-values, the team's chosen Q-values, the state) and
 write the victim's target action to ``("attack", "target_action")`` ([*B] long),
-always a legal action under the victim's mask.
+always a legal action under the victim's mask (which it also writes, to
+``("attack", "victim_action_mask")``).
 
 * :class:`RandomTarget`: a uniformly random legal action;
 * :class:`LocalWorstTarget` (LW): the legal action with the lowest victim Q-value;
@@ -29,9 +30,10 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_marl_attack.modules.heuristic import sample_legal
 
 __all__ = ["TargetPolicy", "RandomTarget", "LocalWorstTarget", "QMixWorstTarget", "LearnedTarget", "DirectControl",
-           "TARGET_KEY"]
+           "TARGET_KEY", "VICTIM_MASK_KEY"]
 
 TARGET_KEY = ("attack", "target_action")
+VICTIM_MASK_KEY = ("attack", "victim_action_mask")
 MASK_KEY = ("agents", "action_mask")
 VALUE_KEY = ("agents", "action_value")
 CHOSEN_KEY = ("agents", "chosen_action_value")
@@ -54,7 +56,7 @@ class TargetPolicy(TensorDictModuleBase):
         n_agents: team size, to refuse a victim outside it early (optional).
     """
 
-    out_keys = [TARGET_KEY]
+    out_keys = [TARGET_KEY, VICTIM_MASK_KEY]
 
     def __init__(self, victim: int = 0, n_agents: int | None = None):
         super().__init__()
@@ -72,6 +74,7 @@ class TargetPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mask = self.victim_mask(tensordict)
         tensordict.set(TARGET_KEY, self.choose(tensordict, mask))
+        tensordict.set(VICTIM_MASK_KEY, mask)  # for exploration over the victim's legal actions
         return tensordict
 
 

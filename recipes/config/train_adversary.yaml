@@ -1,0 +1,49 @@
+# OW / OWR: a DQN adversary that picks the victim's actions to minimise the team reward,
+# against a frozen team. lambda_=0 trains OW; lambda_>0 trains OWR (the d_diff^2 regulariser).
+# python recipes/train_adversary.py lambda_=0.1 victim=0
+team: pretrained:qmix_2s3z     # or a path to a team .safetensors
+victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
+lambda_: 0.0
+tau: 1.0                       # softmax temperature of the adversary policy inside d_diff
+seed: 0
+device: cpu
+threads: 2
+
+env:
+  num_envs: 32
+  rollout_length: 20
+network:
+  num_cells: [64, 64]
+optim:
+  lr: 0.0005
+  grad_clip: 10.0
+buffer:
+  transitions: 200000
+  batch_size: 256
+  updates_per_batch: 8         # gradient steps per collector batch (32 x 20 env steps)
+  warmup: 5000
+loss:
+  gamma: 0.99
+  double_q: true
+exploration:
+  eps_start: 1.0
+  eps_end: 0.05
+  anneal_steps: 50000
+target_update_interval: 200    # updates between hard target updates
+total_steps: 300000
+eval:
+  interval: 25000
+  episodes: 128
+logger:
+  backend: csv
+  exp_name: adversary
+output_dir: outputs/train_adversary/lambda${lambda_}_victim${victim}_seed${seed}
+resume: true
+checkpoint_interval: 25000
+
+hydra:
+  run:
+    dir: ${output_dir}
+  output_subdir: null
+  job:
+    chdir: false

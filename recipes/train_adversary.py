@@ -1,0 +1,202 @@
+"""Train a learned target policy, OW (lambda_=0) or OWR (lambda_>0), against a frozen team.
+
+The adversary controls the victim's action directly (everyone else follows the frozen
+team policy) and learns by DQN, on the victim's observation, to minimise the team
+reward; OWR adds lambda * d_diff^2 (see :class:`torchrl_marl_attack.objectives.OWRLoss`)::
+
+    python recipes/train_adversary.py                        # OW against the shipped 2s3z team
+    python recipes/train_adversary.py lambda_=0.1            # OWR
+    python recipes/train_adversary.py team=outputs/train_team/2s3z_seed0/best.safetensors victim=1
+
+Outputs in ``output_dir``: ``last.pt`` (resume), ``best.safetensors`` (lowest team win
+rate, then reward, under direct control), ``final.safetensors``, ``evaluations.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import Categorical, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import EGreedyModule
+from torchrl.objectives import HardUpdate, ValueEstimators
+from torchrl.record.loggers import get_logger
+from tqdm.auto import tqdm
+
+import torchrl_marl_attack as tma
+from torchrl_marl_attack.attacks import TARGET_KEY, VICTIM_MASK_KEY, DirectControl, LearnedTarget
+from torchrl_marl_attack.evaluation import evaluate
+from torchrl_marl_attack.modules import make_team_policy, team_env
+from torchrl_marl_attack.objectives import OWRLoss
+from torchrl_marl_attack.pretrained import load_team, make_adversary_network, pretrained_path, read_metadata, save_adversary
+from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
+
+
+def resolve_team(spec: str) -> str:
+    if spec.startswith("pretrained:"):
+        return pretrained_path(spec.split(":", 1)[1])
+    if not Path(spec).exists():
+        raise FileNotFoundError(f"team checkpoint {spec!r} not found; pass a .safetensors path or pretrained:qmix_2s3z")
+    return spec
+
+
+def transitions(batch: TensorDict, victim: int) -> TensorDict:
+    """The victim's single-agent transitions out of a collector batch [N, L] -> [N * L]."""
+    v = victim
+    nxt = batch.get("next")
+    return TensorDict({
+        "observation": batch.get(("agents", "observation"))[..., v, :],
+        "action": batch.get(TARGET_KEY),
+        "action_mask": batch.get(("agents", "action_mask"))[..., v, :],
+        "victim_action_value": batch.get(("agents", "action_value"))[..., v, :],
+        "next": {
+            "observation": nxt.get(("agents", "observation"))[..., v, :],
+            "action_mask": nxt.get(("agents", "action_mask"))[..., v, :],
+            "reward": -nxt.get("reward"),  # the adversary minimises the team reward
+            "terminated": nxt.get("terminated"),
+        },
+    }, batch.batch_size).reshape(-1)
+
+
+def train(cfg: DictConfig) -> dict:
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(int(cfg.threads))
+    device = torch.device(cfg.device)
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    team_path = resolve_team(str(cfg.team))
+    map_name = read_metadata(team_path)["map"]
+
+    base = tma.make_env(map_name, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed)
+    if not 0 <= cfg.victim < base.n_agents:
+        raise ValueError(f"victim {cfg.victim} is outside the team of {base.n_agents} agents (valid: 0..{base.n_agents - 1})")
+    team = load_team(team_path, env=base, device=device)
+    for p in team.qnet.parameters():
+        p.requires_grad_(False)
+    env = team_env(base, team.qnet)
+    obs_dim, n_actions = base.layout.size, base.n_actions
+    network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells).to(device)
+    value_module = TensorDictModule(network, in_keys=["observation"], out_keys=["action_value"])
+    loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
+    updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
+    optimiser = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+
+    team_policy = make_team_policy(team.qnet)
+    target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents)
+    exploration = EGreedyModule(Categorical(n_actions, shape=(cfg.env.num_envs,), device=device),
+                                eps_init=float(cfg.exploration.eps_start), eps_end=float(cfg.exploration.eps_end),
+                                annealing_num_steps=int(cfg.exploration.anneal_steps),
+                                action_key=TARGET_KEY, action_mask_key=VICTIM_MASK_KEY)
+    control = DirectControl(cfg.victim, base.n_agents)
+    collect_policy = TensorDictSequential(team_policy, target, exploration, control)
+    eval_policy = TensorDictSequential(team_policy, target, control)
+    eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed + 10_000),
+                        team.qnet)
+
+    step, updates, best = 0, 0, None
+    history: list[dict] = []
+    last = out / "last.pt"
+    if cfg.resume and last.exists():
+        state = torch.load(last, map_location=device, weights_only=True)
+        loss.load_state_dict(state["loss"])
+        optimiser.load_state_dict(state["optimiser"])
+        exploration.eps.copy_(state["eps"])
+        step, updates = state["step"], state["updates"]
+        history = json.loads(state["history"])
+        best = json.loads(state["best"])
+        torch.set_rng_state(state["rng"])
+        base.set_seed(cfg.seed + step)
+        print(f"resumed from {last} at step {step}")
+    remaining = int(cfg.total_steps) - step
+    if remaining <= 0:
+        print(f"{last} is already at step {step}; nothing to do")
+        return history[-1] if history else {}
+
+    frames = cfg.env.num_envs * cfg.env.rollout_length
+    collector = Collector(env, collect_policy, frames_per_batch=frames,
+                          total_frames=int(math.ceil(remaining / frames) * frames), device=device,
+                          exploration_type=ExplorationType.RANDOM)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.transitions, device=device),
+                                    batch_size=cfg.buffer.batch_size)
+    logger = get_logger(cfg.logger.backend, logger_name=str(out), experiment_name=cfg.logger.exp_name)
+
+    def save(name: str, extra: dict):
+        save_adversary(out / name, network, map_name=map_name, victim=cfg.victim, obs_dim=obs_dim, n_actions=n_actions,
+                       num_cells=cfg.network.num_cells, lambda_=cfg.lambda_, team=str(cfg.team),
+                       config=OmegaConf.to_container(cfg, resolve=True), extra=extra)
+
+    def checkpoint():
+        atomic_torch_save({"loss": loss.state_dict(), "optimiser": optimiser.state_dict(), "eps": exploration.eps,
+                           "step": step, "updates": updates, "history": json.dumps(history),
+                           "best": json.dumps(best), "rng": torch.get_rng_state()}, last)
+
+    start = time.perf_counter()
+    next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
+    next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
+    bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True,
+               desc=f"{'OWR' if cfg.lambda_ > 0 else 'OW'} victim {cfg.victim}")
+    last_summary = history[-1] if history else {}
+    for batch in collector:
+        step += batch.numel()
+        exploration.step(batch.numel())
+        buffer.extend(transitions(batch, cfg.victim))
+        if len(buffer) >= cfg.buffer.warmup:
+            for _ in range(cfg.buffer.updates_per_batch):
+                out_td = loss(buffer.sample().to(device))
+                optimiser.zero_grad()
+                out_td["loss"].backward()
+                torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.grad_clip)
+                optimiser.step()
+                updater.step()
+                updates += 1
+            for k in ("loss", "loss_td", "loss_regulariser", "d_diff"):
+                logger.log_scalar(f"train/{k}", out_td[k].item(), step=step)
+            logger.log_scalar("train/epsilon", float(exploration.eps), step=step)
+        collector.update_policy_weights_()
+        if step >= next_eval or step >= cfg.total_steps:
+            next_eval += cfg.eval.interval
+            summary = evaluate(eval_env, eval_policy).summary()
+            summary.update(step=step, wall_s=time.perf_counter() - start + (history[-1]["wall_s"] if history else 0.0))
+            history.append(summary)
+            last_summary = summary
+            for k in ("win_rate", "mean_return"):
+                logger.log_scalar(f"eval/{k}", summary[k], step=step)
+            key = (summary["win_rate"], summary["mean_return"])
+            if best is None or key < tuple(best):
+                best = list(key)
+                save("best.safetensors", {"eval": summary})
+            atomic_json(history, out / "evaluations.json")
+        if step >= next_ckpt:
+            next_ckpt += cfg.checkpoint_interval
+            checkpoint()
+        bar.update(batch.numel())
+        bar.set_postfix(team_win=f"{last_summary.get('win_rate', float('nan')):.1%}",
+                        team_return=f"{last_summary.get('mean_return', float('nan')):.2f}", eps=f"{float(exploration.eps):.2f}")
+        if step >= cfg.total_steps:
+            break
+    bar.close()
+    collector.shutdown()
+    checkpoint()
+    save("final.safetensors", {"eval": last_summary})
+    print(f"done: {step} steps, {updates} updates; last evaluation: {last_summary}")
+    return last_summary
+
+
+@hydra.main(config_path="config", config_name="train_adversary", version_base=None)
+def main(cfg: DictConfig) -> None:
+    train(cfg)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
