@@ -1,0 +1,19 @@
+# The paper's Table 1: the victim directly controlled by each target policy.
+# python recipes/table1.py episodes=500
+checkpoint: pretrained:qmix_2s3z
+ow: null                    # OW adversary (.safetensors); default: the shipped ow_2s3z
+owr: null                   # OWR adversary; default: the shipped owr_2s3z
+victim: 0
+episodes: 500
+parallel: 500
+seed: 0
+device: cpu
+threads: 2
+output_dir: outputs/table1
+
+hydra:
+  run:
+    dir: ${output_dir}
+  output_subdir: null
+  job:
+    chdir: false
