@@ -11,7 +11,6 @@ confidence intervals, ``episodes`` and the run's settings; it is written atomica
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from pathlib import Path
@@ -29,19 +28,10 @@ from torchrl_marl_attack.pretrained import (
     load_adversary,
     load_pretrained_adversary,
     load_team,
-    pretrained_path,
     read_metadata,
+    resolve_team_path,
 )
 from torchrl_marl_attack.utils import atomic_json
-
-
-def resolve_checkpoint(spec: str) -> str:
-    """``pretrained:NAME`` -> the shipped file; anything else is a path."""
-    if spec.startswith("pretrained:"):
-        return pretrained_path(spec.split(":", 1)[1])
-    if not os.path.exists(spec):
-        raise FileNotFoundError(f"checkpoint {spec!r} not found; pass a .safetensors path or pretrained:qmix_2s3z")
-    return spec
 
 
 def build_attack(cfg: DictConfig, team, env):
@@ -70,7 +60,7 @@ def run(cfg: DictConfig) -> dict:
     if cfg.episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {cfg.episodes}")
     torch.set_num_threads(int(cfg.threads))
-    path = resolve_checkpoint(str(cfg.checkpoint))
+    path = resolve_team_path(cfg.checkpoint)
     map_name = cfg.map or read_metadata(path)["map"]
     parallel = min(int(cfg.parallel), int(cfg.episodes))
     env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed)

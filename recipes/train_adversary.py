@@ -38,16 +38,8 @@ from torchrl_marl_attack.attacks import TARGET_KEY, VICTIM_MASK_KEY, DirectContr
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.objectives import OWRLoss
-from torchrl_marl_attack.pretrained import load_team, make_adversary_network, pretrained_path, read_metadata, save_adversary
+from torchrl_marl_attack.pretrained import load_team, make_adversary_network, read_metadata, resolve_team_path, save_adversary
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
-
-
-def resolve_team(spec: str) -> str:
-    if spec.startswith("pretrained:"):
-        return pretrained_path(spec.split(":", 1)[1])
-    if not Path(spec).exists():
-        raise FileNotFoundError(f"team checkpoint {spec!r} not found; pass a .safetensors path or pretrained:qmix_2s3z")
-    return spec
 
 
 def transitions(batch: TensorDict, victim: int) -> TensorDict:
@@ -74,7 +66,7 @@ def train(cfg: DictConfig) -> dict:
     device = torch.device(cfg.device)
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
-    team_path = resolve_team(str(cfg.team))
+    team_path = resolve_team_path(cfg.team)
     map_name = read_metadata(team_path)["map"]
 
     base = tma.make_env(map_name, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed)

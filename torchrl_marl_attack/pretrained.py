@@ -25,7 +25,7 @@ from torchrl_marl_attack.modules.qnet import AgentQNetwork, make_mixer
 from torchrl_marl_attack.utils import atomic_write
 
 __all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
-           "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary"]
+           "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path"]
 
 FORMAT = "torchrl_marl_attack.team/1"
 PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors", "qmix_3m": "qmix_3m.safetensors"}
@@ -143,6 +143,16 @@ def pretrained_path(name: str) -> str:
     if not path.is_file():
         raise FileNotFoundError(f"pretrained team {name!r} is not shipped in this installation ({path})")
     return str(path)
+
+
+def resolve_team_path(spec: str) -> str:
+    """``"pretrained:NAME"`` -> the shipped file; anything else must be an existing path."""
+    spec = str(spec)
+    if spec.startswith("pretrained:"):
+        return pretrained_path(spec.split(":", 1)[1])
+    if not os.path.exists(spec):
+        raise FileNotFoundError(f"checkpoint {spec!r} not found; pass a .safetensors path or pretrained:qmix_2s3z")
+    return spec
 
 
 def load_pretrained(name: str = "qmix_2s3z", env=None, device="cpu") -> Team:

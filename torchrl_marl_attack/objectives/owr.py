@@ -25,12 +25,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule, ValueEstimators
+
+from torchrl_marl_attack.objectives.common import TD0LossModule
 
 __all__ = ["OWRLoss"]
 
 
-class OWRLoss(LossModule):
+class OWRLoss(TD0LossModule):
     """Masked DQN loss with the OWR regulariser, on single transitions.
 
     loss = mean_b [ (y_b - Q(o_b, a_b))^2 + lambda * d_diff_b^2 ]
@@ -96,7 +97,6 @@ class OWRLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
     out_keys = ["loss", "loss_td", "loss_regulariser", "d_diff"]
 
     value_network: TensorDictModule
@@ -112,22 +112,6 @@ class OWRLoss(LossModule):
             raise ValueError(f"tau must be > 0, got {tau}")
         self.lambda_, self.tau, self.double_q, self.delay_value = float(lambda_), float(tau), double_q, delay_value
         self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
-        self.gamma = 0.99
-
-    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
-        """Sets the discount; the target is one-step TD(0) as in DQN."""
-        value_type = self.default_value_estimator if value_type is None else value_type
-        if value_type != ValueEstimators.TD0:
-            raise NotImplementedError(f"OWRLoss computes one-step TD(0) targets; got {value_type}")
-        gamma = hyperparams.pop("gamma", self.gamma)
-        if hyperparams:
-            raise TypeError(f"unexpected value-estimator arguments {sorted(hyperparams)}; only gamma is accepted")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
-        self.gamma = float(gamma)
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
 
     @property
     def in_keys(self):

@@ -18,14 +18,14 @@ import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule, ValueEstimators
 
 from torchrl_marl_attack.modules.qnet import AgentQNetwork
+from torchrl_marl_attack.objectives.common import TD0LossModule
 
 __all__ = ["RecurrentQMixerLoss"]
 
 
-class RecurrentQMixerLoss(LossModule):
+class RecurrentQMixerLoss(TD0LossModule):
     """QMIX (or VDN) TD loss over padded episodes, with a recurrent-correct target.
 
     For every valid step t of every episode b::
@@ -100,7 +100,6 @@ class RecurrentQMixerLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
     out_keys = ["loss", "q_total", "td_target"]
 
     local_value_network: AgentQNetwork
@@ -126,22 +125,6 @@ class RecurrentQMixerLoss(LossModule):
         self.delay_value = delay_value
         self.convert_to_functional(local_value_network, "local_value_network", create_target_params=delay_value)
         self.convert_to_functional(mixer_network, "mixer_network", create_target_params=delay_value)
-        self.gamma = 0.99
-
-    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
-        """Sets the discount; only one-step TD targets are computed (as in QMIX)."""
-        value_type = self.default_value_estimator if value_type is None else value_type
-        if value_type != ValueEstimators.TD0:
-            raise NotImplementedError(f"RecurrentQMixerLoss computes one-step TD(0) targets; got {value_type}")
-        gamma = hyperparams.pop("gamma", self.gamma)
-        if hyperparams:
-            raise TypeError(f"unexpected value-estimator arguments {sorted(hyperparams)}; only gamma is accepted")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
-        self.gamma = float(gamma)
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
 
     @property
     def in_keys(self):
