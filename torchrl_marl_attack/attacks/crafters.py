@@ -1,0 +1,361 @@
+"""Attack step 2: adversarial observations that lure the victim into a target action.
+
+Every crafter works on a batch of victim inputs at once, with no Python loop over
+samples: ``x`` [N, D] (the victim's observation), the target action [N], and a
+function ``q_fn(x, index) -> Q`` [M, n_actions], differentiable in ``x``, where
+``index`` [M] says which of the N samples the M rows of ``x`` are (a recurrent
+victim uses it to pick their hidden states; a stateless one ignores it). Samples
+that succeed leave the active set.
+Each returns a :class:`CraftResult`: the perturbed input, whether the victim's argmax
+now equals the target, the L0 / L1 / Linf size of the perturbation and the
+iterations used.
+
+* :class:`FGSM`: untargeted, one step of size ``epsilon`` along the sign of the
+  gradient of the cross-entropy of the victim's current choice (the paper's naive
+  baseline);
+* :class:`ItFGSM`: targeted iterative FGSM on the gradient of the target action's
+  Q-value (the paper's it-FGSM), steps of ``step_size`` within an Linf ball of
+  ``epsilon``, early stop per sample;
+* :class:`JSMA`: the paper's pairwise, bidirectional saliency map with a fixed
+  step ``theta`` on both features of the best pair;
+* :class:`DynamicJSMA`: d-JSMA, JSMA retried from the clean input with increasing
+  ``theta`` until it succeeds.
+
+Options common to all: a feature mask (``feature_mask`` [D] bool, e.g. only the
+continuous features of :class:`~torchrl_marl_attack.envs.ObservationLayout`), the
+valid range (``bounds``, default [-1, 1]) and optional L0 / L1 / Linf budgets that
+are never exceeded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import torch
+
+__all__ = ["CraftResult", "Crafter", "FGSM", "ItFGSM", "JSMA", "DynamicJSMA", "jacobian", "pair_saliency"]
+
+QFunction = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass
+class CraftResult:
+    """What a crafter returns, one entry per sample.
+
+    Attributes:
+        x: the perturbed inputs [N, D].
+        success: argmax of the victim's Q on ``x`` equals the target [N] bool.
+        l0, l1, linf: size of ``x - x_clean`` [N].
+        iterations: iterations used [N] long.
+    """
+
+    x: torch.Tensor
+    success: torch.Tensor
+    l0: torch.Tensor
+    l1: torch.Tensor
+    linf: torch.Tensor
+    iterations: torch.Tensor
+
+
+def jacobian(q_fn: QFunction, x: torch.Tensor, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Q-values [M, n] and their Jacobian dQ/dx [M, n, D] for independent samples.
+
+    One backward pass per action over the whole batch (samples do not interact),
+    ``n`` in all; cheaper than a per-sample ``jacrev`` for small networks.
+    """
+    with torch.enable_grad():
+        x = x.detach().requires_grad_(True)
+        q = q_fn(x, index)
+        n = q.shape[-1]
+        rows = []
+        for k in range(n):
+            (g,) = torch.autograd.grad(q[:, k].sum(), x, retain_graph=k < n - 1)
+            rows.append(g)
+    return q.detach(), torch.stack(rows, dim=1)
+
+
+def pair_saliency(alpha: torch.Tensor, beta: torch.Tensor, admissible: torch.Tensor | None = None):
+    """The paper's pairwise saliency map and perturbation direction.
+
+    Args:
+        alpha: dQ_target/dx [N, D].
+        beta: sum over the other actions of dQ_k/dx [N, D].
+        admissible: optional [N, D, D] bool of the pairs allowed.
+
+    Returns:
+        ``(S, d)`` both [N, D, D]: ``S[i, j] = 0`` where ``(a_i + a_j)(b_i + b_j) > 0``
+        and ``-(a_i + a_j)(b_i + b_j)`` otherwise; ``d = sign(a_i + a_j)``. The
+        diagonal (a feature paired with itself) is excluded.
+    """
+    a = alpha[:, :, None] + alpha[:, None, :]
+    b = beta[:, :, None] + beta[:, None, :]
+    prod = a * b
+    s = torch.where(prod > 0, torch.zeros_like(prod), -prod)
+    eye = torch.eye(alpha.shape[-1], dtype=torch.bool, device=alpha.device)
+    s = s.masked_fill(eye, 0.0)
+    if admissible is not None:
+        s = s.masked_fill(~admissible, 0.0)
+    return s, torch.sign(a)
+
+
+class Crafter(torch.nn.Module):
+    """Shared options: feature mask, bounds, budgets.
+
+    Args:
+        feature_mask: [D] bool, the features the attack may change (None: all).
+        bounds: the valid range of every feature.
+        max_l0, max_l1, max_linf: optional budgets on ``x - x_clean``; never exceeded.
+    """
+
+    def __init__(self, feature_mask: torch.Tensor | None = None, bounds: tuple[float, float] = (-1.0, 1.0),
+                 max_l0: int | None = None, max_l1: float | None = None, max_linf: float | None = None):
+        super().__init__()
+        lo, hi = bounds
+        if not lo < hi:
+            raise ValueError(f"bounds must be (low, high) with low < high, got {bounds}")
+        for name, v in (("max_l0", max_l0), ("max_l1", max_l1), ("max_linf", max_linf)):
+            if v is not None and v < 0:
+                raise ValueError(f"{name} must be >= 0, got {v}")
+        self.bounds = (float(lo), float(hi))
+        self.register_buffer("feature_mask", None if feature_mask is None else torch.as_tensor(feature_mask, dtype=torch.bool))
+        self.max_l0, self.max_l1, self.max_linf = max_l0, max_l1, max_linf
+
+    def _mask(self, x: torch.Tensor) -> torch.Tensor:
+        if self.feature_mask is None:
+            return torch.ones(x.shape[-1], dtype=torch.bool, device=x.device)
+        if self.feature_mask.shape != x.shape[-1:]:
+            raise ValueError(f"feature_mask has {self.feature_mask.shape[0]} entries, inputs have {x.shape[-1]} features")
+        return self.feature_mask.to(x.device)
+
+    def _project(self, x_new: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+        """Feature mask, Linf budget and bounds (in that order; all keep earlier ones)."""
+        x_new = torch.where(self._mask(x0), x_new, x0)
+        if self.max_linf is not None:
+            x_new = torch.minimum(torch.maximum(x_new, x0 - self.max_linf), x0 + self.max_linf)
+        return x_new.clamp(*self.bounds)
+
+    @staticmethod
+    def _result(x, x0, success, iterations) -> CraftResult:
+        delta = x - x0
+        return CraftResult(x=x, success=success, l0=(delta != 0).sum(-1), l1=delta.abs().sum(-1),
+                           linf=delta.abs().amax(-1), iterations=iterations)
+
+    def _within_budget(self, x: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+        delta = (x - x0).abs()
+        ok = torch.ones(x.shape[0], dtype=torch.bool, device=x.device)
+        if self.max_l0 is not None:
+            ok &= (delta > 0).sum(-1) <= self.max_l0
+        if self.max_l1 is not None:
+            ok &= delta.sum(-1) <= self.max_l1 + 1e-5
+        return ok
+
+    def forward(self, x: torch.Tensor, target: torch.Tensor, q_fn: QFunction) -> CraftResult:
+        raise NotImplementedError
+
+
+class FGSM(Crafter):
+    """Untargeted FGSM: one step of ``epsilon`` that raises the loss of the current choice.
+
+    ``target`` is ignored for the step itself (FGSM is untargeted), but success is
+    still reported against it, so the same metrics serve every crafter.
+    """
+
+    def __init__(self, epsilon: float = 0.1, **kwargs):
+        super().__init__(**kwargs)
+        if epsilon < 0:
+            raise ValueError(f"epsilon must be >= 0, got {epsilon}")
+        self.epsilon = float(epsilon)
+
+    def forward(self, x, target, q_fn):
+        x0 = x.detach()
+        everyone = torch.arange(x0.shape[0], device=x0.device)
+        with torch.enable_grad():
+            xg = x0.clone().requires_grad_(True)
+            q = q_fn(xg, everyone)
+            loss = torch.nn.functional.cross_entropy(q, q.detach().argmax(-1), reduction="sum")
+            (grad,) = torch.autograd.grad(loss, xg)
+        x_adv = self._project(x0 + self.epsilon * grad.sign(), x0)
+        x_adv = torch.where(self._within_budget(x_adv, x0)[:, None], x_adv, x0)
+        with torch.no_grad():
+            success = q_fn(x_adv, everyone).argmax(-1) == target
+        return self._result(x_adv, x0, success, torch.ones_like(target))
+
+
+class ItFGSM(Crafter):
+    """Targeted iterative FGSM: ``x += step_size * sign(dQ_target/dx)`` until the target wins.
+
+    Args:
+        epsilon: Linf radius around the clean input (the budget of the method).
+        step_size: size of one step.
+        max_iter: iteration limit; default ``ceil(epsilon / step_size) + 1``.
+    """
+
+    def __init__(self, epsilon: float = 0.5, step_size: float = 0.05, max_iter: int | None = None, **kwargs):
+        super().__init__(**kwargs)
+        if epsilon < 0:
+            raise ValueError(f"epsilon must be >= 0, got {epsilon}")
+        if step_size <= 0:
+            raise ValueError(f"step_size must be > 0, got {step_size}")
+        self.epsilon, self.step_size = float(epsilon), float(step_size)
+        self.max_iter = int(max_iter) if max_iter is not None else int(epsilon / step_size + 0.999) + 1
+
+    def forward(self, x, target, q_fn):
+        x0 = x.detach()
+        x_adv = x0.clone()
+        iterations = torch.zeros_like(target)
+        everyone = torch.arange(x0.shape[0], device=x0.device)
+        with torch.no_grad():
+            success = q_fn(x0, everyone).argmax(-1) == target
+        active = (~success).nonzero().squeeze(1)
+        for _ in range(self.max_iter):
+            if active.numel() == 0:
+                break
+            xa, x0a, ta = x_adv[active], x0[active], target[active]
+            with torch.enable_grad():
+                xg = xa.clone().requires_grad_(True)
+                (grad,) = torch.autograd.grad(q_fn(xg, active).gather(-1, ta[:, None]).sum(), xg)
+            step = self._project(xa + self.step_size * grad.sign(), x0a)
+            step = torch.minimum(torch.maximum(step, x0a - self.epsilon), x0a + self.epsilon).clamp(*self.bounds)
+            ok = self._within_budget(step, x0a)
+            step = torch.where(ok[:, None], step, xa)
+            x_adv[active] = step
+            iterations[active] += 1
+            with torch.no_grad():
+                won = q_fn(step, active).argmax(-1) == ta
+            success[active] = won
+            active = active[~won & ok]
+        return self._result(x_adv, x0, success, iterations)
+
+
+class JSMA(Crafter):
+    """The paper's JSMA: pairwise saliency, both directions, fixed step ``theta``.
+
+    Each iteration, for every active sample: the Jacobian of the victim's Q-values,
+    the saliency of every feature pair (:func:`pair_saliency`) over the admissible
+    pairs (in the feature mask, not pushed past a bound, within the budgets), and a
+    step of ``theta * d`` on both features of the best pair; until the target is
+    the argmax or ``max_iter``.
+
+    Args:
+        theta: the step on each of the two features.
+        max_iter: iteration limit per attempt.
+    """
+
+    def __init__(self, theta: float = 0.5, max_iter: int = 20, **kwargs):
+        super().__init__(**kwargs)
+        if theta <= 0:
+            raise ValueError(f"theta must be > 0, got {theta}")
+        if max_iter < 1:
+            raise ValueError(f"max_iter must be >= 1, got {max_iter}")
+        self.theta, self.max_iter = float(theta), int(max_iter)
+
+    def _admissible(self, x: torch.Tensor, x0: torch.Tensor, d: torch.Tensor, theta: float) -> torch.Tensor:
+        """[N, D, D]: pairs whose step keeps both features movable and the budgets intact."""
+        lo, hi = self.bounds
+        mask = self._mask(x)
+        up = (x < hi) & mask
+        down = (x > lo) & mask
+        if self.max_linf is not None:
+            up &= (x - x0) < self.max_linf - 1e-6
+            down &= (x0 - x) < self.max_linf - 1e-6
+        pair_up = up[:, :, None] & up[:, None, :]
+        pair_down = down[:, :, None] & down[:, None, :]
+        ok = torch.where(d > 0, pair_up, torch.where(d < 0, pair_down, torch.zeros_like(pair_up)))
+        if self.max_l0 is not None:
+            changed = (x != x0)
+            new = (~changed).long()
+            ok &= (changed.sum(-1)[:, None, None] + new[:, :, None] + new[:, None, :]) <= self.max_l0
+        if self.max_l1 is not None:
+            # the largest L1 increase of a step: theta on each of the two features
+            ok &= ((x - x0).abs().sum(-1) + 2 * theta <= self.max_l1 + 1e-5)[:, None, None]
+        return ok
+
+    def attempt(self, x0: torch.Tensor, target: torch.Tensor, q_fn: QFunction, theta: float):
+        """One JSMA run from ``x0`` with step ``theta`` (see the class docstring)."""
+        N, D = x0.shape
+        x = x0.clone()
+        iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
+        success = torch.zeros(N, dtype=torch.bool, device=x0.device)
+        active = torch.arange(N, device=x0.device)
+        for _ in range(self.max_iter + 1):
+            if active.numel() == 0:
+                break
+            xa, x0a, ta = x[active], x0[active], target[active]
+            q, jac = jacobian(q_fn, xa, active)  # [M, n], [M, n, D]
+            won = q.argmax(-1) == ta
+            success[active] = won
+            keep = ~won & (iterations[active] < self.max_iter)
+            if not keep.any():
+                break
+            active, xa, x0a, ta, jac = active[keep], xa[keep], x0a[keep], ta[keep], jac[keep]
+            alpha = jac.gather(1, ta[:, None, None].expand(-1, 1, D)).squeeze(1)
+            beta = jac.sum(1) - alpha
+            a = alpha[:, :, None] + alpha[:, None, :]
+            d = torch.sign(a)
+            s, _ = pair_saliency(alpha, beta, self._admissible(xa, x0a, d, theta))
+            flat = s.flatten(1)
+            best_val, best = flat.max(-1)  # row-wise reduction, one argmax per sample
+            movable = best_val > 0
+            i, j = best // D, best % D
+            rows = torch.arange(active.numel(), device=x0.device)
+            direction = d.flatten(1).gather(1, best[:, None]).squeeze(1)
+            step = torch.zeros_like(xa)
+            step[rows, i] = direction * theta
+            step[rows, j] = direction * theta
+            x_new = self._project(xa + step * movable[:, None], x0a)
+            x[active] = x_new
+            iterations[active] += movable.long()
+            # a sample with no admissible pair left stops (torchattacks keeps pushing feature 0)
+            active = active[movable]
+        return x, success, iterations
+
+    def forward(self, x, target, q_fn):
+        x0 = x.detach()
+        x_adv, success, iterations = self.attempt(x0, target, q_fn, self.theta)
+        return self._result(x_adv, x0, success, iterations)
+
+
+class DynamicJSMA(JSMA):
+    """d-JSMA: JSMA with a dynamic step, retried from the clean input on failure.
+
+    For each sample, try ``thetas[0]``; where it fails, retry from the clean input
+    with the next, larger theta, up to the last; a sample keeps its first (lowest
+    theta, cheapest) success, or, if every theta fails, its last attempt.
+
+    Args:
+        thetas: increasing steps to try (the paper starts low and raises theta).
+        max_iter: iteration limit per attempt.
+    """
+
+    def __init__(self, thetas: Sequence[float] = (0.1, 0.3, 0.5, 0.7, 0.9), max_iter: int = 20, **kwargs):
+        thetas = [float(t) for t in thetas]
+        if not thetas:
+            raise ValueError("thetas must hold at least one step size")
+        if any(t <= 0 for t in thetas):
+            raise ValueError(f"every theta must be > 0, got {thetas}")
+        if sorted(thetas) != thetas:
+            raise ValueError(f"thetas must increase, got {thetas}")
+        super().__init__(theta=thetas[0], max_iter=max_iter, **kwargs)
+        self.thetas = thetas
+
+    def forward(self, x, target, q_fn):
+        x0 = x.detach()
+        x_adv = x0.clone()
+        success = torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
+        iterations = torch.zeros(x0.shape[0], dtype=torch.long, device=x0.device)
+        todo = torch.arange(x0.shape[0], device=x0.device)
+        for theta in self.thetas:
+            if todo.numel() == 0:
+                break
+            sub = todo  # bind the current subset for the closure below
+
+            def sub_q(x, index, sub=sub):
+                return q_fn(x, sub[index])
+
+            xa, won, it = self.attempt(x0[todo], target[todo], sub_q, theta)
+            x_adv[todo] = xa
+            success[todo] = won
+            iterations[todo] += it
+            todo = todo[~won]
+        return self._result(x_adv, x0, success, iterations)
