@@ -118,7 +118,8 @@ def train(cfg: DictConfig) -> dict:
     frames = cfg.env.num_envs * cfg.env.rollout_length
     collector = Collector(env, collect_policy, frames_per_batch=frames,
                           total_frames=int(math.ceil(remaining / frames) * frames), device=device,
-                          exploration_type=ExplorationType.RANDOM)
+                          exploration_type=ExplorationType.RANDOM,
+                          auto_register_policy_transforms=False)  # team_env already has them
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.transitions, device=device),
                                     batch_size=cfg.buffer.batch_size)
     logger = get_logger(cfg.logger.backend, logger_name=str(out), experiment_name=cfg.logger.exp_name)
@@ -134,6 +135,7 @@ def train(cfg: DictConfig) -> dict:
                            "best": json.dumps(best), "rng": torch.get_rng_state()}, last)
 
     start = time.perf_counter()
+    wall_offset = history[-1]["wall_s"] if history else 0.0  # wall time before a resume
     next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
     next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
     bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True,
@@ -159,7 +161,7 @@ def train(cfg: DictConfig) -> dict:
         if step >= next_eval or step >= cfg.total_steps:
             next_eval += cfg.eval.interval
             summary = evaluate(eval_env, eval_policy).summary()
-            summary.update(step=step, wall_s=time.perf_counter() - start + (history[-1]["wall_s"] if history else 0.0))
+            summary.update(step=step, wall_s=wall_offset + time.perf_counter() - start)
             history.append(summary)
             last_summary = summary
             for k in ("win_rate", "mean_return"):

@@ -39,7 +39,7 @@ from torchrl_marl_attack.data import EpisodeAssembler
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import AgentQNetwork, make_exploration, make_mixer, make_team_policy, team_env
 from torchrl_marl_attack.objectives import RecurrentQMixerLoss
-from torchrl_marl_attack.pretrained import save_team
+from torchrl_marl_attack.pretrained import load_team, resolve_team_path, save_team
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
@@ -58,6 +58,13 @@ def train(cfg: DictConfig) -> dict:
     env = team_env(base, qnet)
     state_dim = base.observation_spec["state"].shape[-1]
     mixer = make_mixer(cfg.mixer.kind, base.n_agents, state_dim, cfg.mixer.embed_dim, device=device)
+    if cfg.get("init_from"):  # fine-tune a trained team (its map and shapes must match)
+        init = load_team(resolve_team_path(cfg.init_from), env=base, device=device)
+        if init.qnet.config() != qnet.config():
+            raise ValueError(f"init_from {cfg.init_from}: network {init.qnet.config()} != config {qnet.config()}")
+        qnet.load_state_dict(init.qnet.state_dict())
+        mixer.load_state_dict(init.mixer.state_dict())
+        print(f"initialised from {cfg.init_from}")
     loss = RecurrentQMixerLoss(qnet, mixer, double_q=cfg.loss.double_q)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
     target_updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
@@ -91,7 +98,8 @@ def train(cfg: DictConfig) -> dict:
     frames_per_batch = cfg.env.num_envs * cfg.env.rollout_length
     collector = Collector(env, explore_policy, frames_per_batch=frames_per_batch,
                           total_frames=int(math.ceil(remaining / frames_per_batch) * frames_per_batch),
-                          device=device, exploration_type=ExplorationType.RANDOM)
+                          device=device, exploration_type=ExplorationType.RANDOM,
+                          auto_register_policy_transforms=False)  # team_env already has them
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.episodes, device=device),
                                     sampler=RandomSampler(), batch_size=cfg.buffer.batch_episodes)
     assembler = EpisodeAssembler(cfg.env.num_envs, base.map.episode_limit)
@@ -107,6 +115,7 @@ def train(cfg: DictConfig) -> dict:
                   mixer_embed_dim=cfg.mixer.embed_dim, config=OmegaConf.to_container(cfg, resolve=True), extra=extra)
 
     start = time.perf_counter()
+    wall_offset = history[-1]["wall_s"] if history else 0.0  # wall time before a resume
     next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
     next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
     win_rate = history[-1]["win_rate"] if history else float("nan")
@@ -149,7 +158,7 @@ def train(cfg: DictConfig) -> dict:
         if step >= next_eval or step >= cfg.total_steps:
             next_eval += cfg.eval.interval
             summary = evaluate(eval_env, policy).summary()
-            summary.update(step=step, wall_s=time.perf_counter() - start + (history[-1]["wall_s"] if history else 0.0))
+            summary.update(step=step, wall_s=wall_offset + time.perf_counter() - start)
             history.append(summary)
             win_rate = summary["win_rate"]
             for k in ("win_rate", "mean_return", "mean_length"):

@@ -49,6 +49,7 @@ logger:
   exp_name: qmix
 output_dir: outputs/train_team/${map}_seed${seed}
 resume: true                # continue from output_dir/last.pt when it exists
+init_from: null             # start from a trained team checkpoint (fine-tuning)
 checkpoint_interval: 50000
 
 hydra:
