@@ -207,3 +207,17 @@ def test_units_do_not_stack():
     b.step(actions(b))
     gap = (b.pos[0, 2] - b.pos[0, 3]).norm().item()
     assert gap > 0.5  # pushed apart (radii 0.5 + 0.5)
+
+
+def test_a_finished_battle_earns_nothing_more():
+    b = Battle("2s3z", batch_size=1)
+    A = b.n_agents
+    isolate(b, {0: (10.0, 16.0), A + 2: (16.5, 16.0)})
+    for _ in range(200):
+        b.pos[0, A + 2] = torch.tensor([16.5, 16.0])
+        out = b.step(actions(b, a0=6 + 2))
+        if out["terminated"].item():
+            break
+    assert b.won[0].item()
+    after = b.step(actions(b))
+    assert after["reward"].item() == 0.0 and after["terminated"].item()

@@ -81,3 +81,12 @@ def test_victim_outside_the_team_is_refused():
         LocalWorstTarget(victim=7)(_td(0))
     with pytest.raises(ValueError, match="victim"):
         DirectControl(victim=-1)
+
+
+def test_qmix_worst_equals_local_worst_under_a_monotonic_mixer():
+    """QMIX's mixer is monotonic in every agent's Q, so the two naive targets coincide."""
+    for seed in range(5):
+        td = _td(seed, B=64)
+        lw = LocalWorstTarget(0)(td.clone())["attack", "target_action"]
+        qw = QMixWorstTarget(make_mixer("qmix", A, S), 0)(td.clone())["attack", "target_action"]
+        assert torch.equal(lw, qw)

@@ -361,6 +361,8 @@ class Battle:
         cfg = self.config
         reward = dealt + cfg.reward_death_value * kills + cfg.reward_win * won
         reward = reward.clamp(min=0) * (cfg.reward_scale_rate / self.max_reward)
+        # a battle that had already ended (and was not reset) earns nothing more
+        reward = torch.where(self.finished, 0.0, reward)
 
         self.steps = self.steps + 1
         self.last_action = torch.where(self.alive[:, :A], actions, NO_OP) if not cfg.scripted_allies else self.last_action
