@@ -1,0 +1,96 @@
+"""Attack step 2: crafter invariants on small random networks (hypothesis)."""
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, DynamicJSMA, ItFGSM, pair_saliency
+
+D, N_ACT = 12, 5
+
+
+def _setup(seed, n=24):
+    g = torch.Generator().manual_seed(seed)
+    net = torch.nn.Sequential(torch.nn.Linear(D, 16), torch.nn.Tanh(), torch.nn.Linear(16, N_ACT))
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(torch.randn(p.shape, generator=g))
+    x = torch.rand(n, D, generator=g) * 2 - 1
+    target = torch.randint(N_ACT, (n,), generator=g)
+    mask = torch.rand(D, generator=g) > 0.3
+    return net, x, target, mask
+
+
+CRAFTERS = {
+    "fgsm": lambda **kw: FGSM(epsilon=0.3, **kw),
+    "itfgsm": lambda **kw: ItFGSM(epsilon=0.6, step_size=0.1, **kw),
+    "jsma": lambda **kw: JSMA(theta=0.4, max_iter=8, **kw),
+    "djsma": lambda **kw: DynamicJSMA(thetas=(0.2, 0.6), max_iter=6, **kw),
+}
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), name=st.sampled_from(sorted(CRAFTERS)),
+       budget=st.sampled_from([{}, {"max_l1": 1.5}, {"max_linf": 0.25}, {"max_l0": 3}]))
+def test_crafter_invariants(seed, name, budget):
+    net, x, target, mask = _setup(seed)
+    crafter = CRAFTERS[name](feature_mask=mask, **budget)
+    r = crafter(x, target, lambda z, index: net(z))
+    delta = r.x - x
+    assert r.x.min() >= -1 and r.x.max() <= 1  # bounds
+    assert (delta[:, ~mask] == 0).all()  # masked features never change
+    # reported norms are the actual ones
+    assert torch.equal(r.l0, (delta != 0).sum(-1))
+    assert torch.allclose(r.l1, delta.abs().sum(-1))
+    assert torch.allclose(r.linf, delta.abs().amax(-1))
+    # budgets never exceeded
+    if "max_l1" in budget:
+        assert (r.l1 <= budget["max_l1"] + 1e-4).all()
+    if "max_linf" in budget:
+        assert (r.linf <= budget["max_linf"] + 1e-6).all()
+    if "max_l0" in budget:
+        assert (r.l0 <= budget["max_l0"]).all()
+    # reported success is true success
+    with torch.no_grad():
+        assert torch.equal(r.success, net(r.x).argmax(-1) == target)
+
+
+def test_first_jsma_pair_matches_a_brute_force_saliency():
+    net, x, target, _ = _setup(1, n=6)
+    x = x * 0.5  # away from the bounds, so every pair is admissible
+    jac = torch.stack([torch.autograd.functional.jacobian(lambda z: net(z), x[b]) for b in range(6)])  # [N, n, D]
+    alpha = jac[torch.arange(6), target]
+    beta = jac.sum(1) - alpha
+    s, d = pair_saliency(alpha, beta)
+    for b in range(6):
+        best, best_ij = 0.0, None
+        for i in range(D):
+            for j in range(D):
+                if i == j:
+                    continue
+                a = alpha[b, i] + alpha[b, j]
+                c = beta[b, i] + beta[b, j]
+                score = 0.0 if a * c > 0 else float(-a * c)
+                if score > best:
+                    best, best_ij = score, (i, j)
+        assert s[b].max().item() == pytest.approx(best, rel=1e-5)
+        if best_ij is not None and net(x[b:b + 1]).argmax(-1).item() != target[b].item():
+            step = JSMA(theta=0.1, max_iter=1)(x[b:b + 1], target[b:b + 1], lambda z, index: net(z))
+            moved = (step.x[0] != x[b]).nonzero().flatten().tolist()
+            assert set(moved) == set(best_ij)
+            sign = torch.sign(alpha[b, best_ij[0]] + alpha[b, best_ij[1]])
+            assert torch.allclose(step.x[0, moved] - x[b, moved], sign * 0.1 * torch.ones(2))
+
+
+def test_bad_crafter_arguments():
+    with pytest.raises(ValueError, match="theta"):
+        JSMA(theta=0.0)
+    with pytest.raises(ValueError, match="at least one"):
+        DynamicJSMA(thetas=())
+    with pytest.raises(ValueError, match="epsilon"):
+        FGSM(epsilon=-0.1)
+    with pytest.raises(ValueError, match="epsilon"):
+        ItFGSM(epsilon=-1.0)
+    with pytest.raises(ValueError, match="increase"):
+        DynamicJSMA(thetas=(0.5, 0.1))
