@@ -1,4 +1,13 @@
-"""The two-step attack: target-action policies (step 1) and, next, adversarial crafters (step 2)."""
+"""The two-step attack: target-action policies (step 1), adversarial crafters (step 2),
+and the observation attack that runs both before the team acts."""
+
+from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, CraftResult, Crafter, DynamicJSMA, ItFGSM
+from torchrl_marl_attack.attacks.observation import (
+    AttackOutcome,
+    ObservationAttack,
+    make_observation_attack_policy,
+    stateless_q,
+)
 
 from torchrl_marl_attack.attacks.factory import TARGET_POLICIES, make_direct_control_policy, make_target_policy
 from torchrl_marl_attack.attacks.targets import (
@@ -12,5 +21,6 @@ from torchrl_marl_attack.attacks.targets import (
     TargetPolicy,
 )
 
-__all__ = ["TARGET_POLICIES", "make_direct_control_policy", "make_target_policy", "TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
+__all__ = ["FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
+           "make_observation_attack_policy", "stateless_q", "TARGET_POLICIES", "make_direct_control_policy", "make_target_policy", "TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
            "TargetPolicy", "VICTIM_MASK_KEY"]

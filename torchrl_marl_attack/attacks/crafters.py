@@ -21,6 +21,17 @@ iterations used.
 * :class:`DynamicJSMA`: d-JSMA, JSMA retried from the clean input with increasing
   ``theta`` until it succeeds.
 
+The victim acts by the argmax over its *legal* actions: pass its action mask
+(``action_mask`` [N, n_actions] bool) and success, the saliency's "other actions"
+and FGSM's loss all use the legal actions only.
+
+Speed: the Jacobian of all actions is one call per iteration (a ``q_fn`` may carry
+an analytic ``q_fn.jacobian(x, index) -> (Q, dQ/dx)``, as
+:meth:`~torchrl_marl_attack.modules.AgentQNetwork.agent_q_function` does), and the
+best pair is found in two passes (the best partner of every feature, then the best
+feature) without materialising the [N, D, D] saliency map more than a chunk at a
+time; ``compile=True`` fuses that pass with ``torch.compile``.
+
 Options common to all: a feature mask (``feature_mask`` [D] bool, e.g. only the
 continuous features of :class:`~torchrl_marl_attack.envs.ObservationLayout`), the
 valid range (``bounds``, default [-1, 1]) and optional L0 / L1 / Linf budgets that
@@ -34,7 +45,8 @@ from typing import Callable, Sequence
 
 import torch
 
-__all__ = ["CraftResult", "Crafter", "FGSM", "ItFGSM", "JSMA", "DynamicJSMA", "jacobian", "pair_saliency"]
+__all__ = ["CraftResult", "Crafter", "FGSM", "ItFGSM", "JSMA", "DynamicJSMA", "jacobian", "pair_saliency", "best_pair",
+           "legal_argmax", "reindex"]
 
 QFunction = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -61,9 +73,14 @@ class CraftResult:
 def jacobian(q_fn: QFunction, x: torch.Tensor, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Q-values [M, n] and their Jacobian dQ/dx [M, n, D] for independent samples.
 
-    One backward pass per action over the whole batch (samples do not interact),
-    ``n`` in all; cheaper than a per-sample ``jacrev`` for small networks.
+    Uses ``q_fn.jacobian`` where the Q-function has one (analytic, fastest);
+    otherwise one backward pass per action over the whole batch (samples do not
+    interact), which measured faster than ``vmap``-batched backward for a GRU.
     """
+    analytic = getattr(q_fn, "jacobian", None)
+    if analytic is not None:
+        q, jac = analytic(x, index)
+        return q.detach(), jac.detach()
     with torch.enable_grad():
         x = x.detach().requires_grad_(True)
         q = q_fn(x, index)
@@ -73,6 +90,25 @@ def jacobian(q_fn: QFunction, x: torch.Tensor, index: torch.Tensor) -> tuple[tor
             (g,) = torch.autograd.grad(q[:, k].sum(), x, retain_graph=k < n - 1)
             rows.append(g)
     return q.detach(), torch.stack(rows, dim=1)
+
+
+def reindex(q_fn: QFunction, rows: torch.Tensor) -> QFunction:
+    """``q_fn`` seen through a subset: row ``k`` of the new index is sample ``rows[k]``."""
+
+    def sub(x, index):
+        return q_fn(x, rows[index])
+
+    analytic = getattr(q_fn, "jacobian", None)
+    if analytic is not None:
+        sub.jacobian = lambda x, index: analytic(x, rows[index])
+    return sub
+
+
+def legal_argmax(q: torch.Tensor, action_mask: torch.Tensor | None) -> torch.Tensor:
+    """The victim's choice: argmax of ``q`` [M, n] over the legal actions."""
+    if action_mask is None:
+        return q.argmax(-1)
+    return q.masked_fill(~action_mask, -torch.inf).argmax(-1)
 
 
 def pair_saliency(alpha: torch.Tensor, beta: torch.Tensor, admissible: torch.Tensor | None = None):
@@ -97,6 +133,63 @@ def pair_saliency(alpha: torch.Tensor, beta: torch.Tensor, admissible: torch.Ten
     if admissible is not None:
         s = s.masked_fill(~admissible, 0.0)
     return s, torch.sign(a)
+
+
+def _partner_scores(alpha, beta, up, down, exclusive):
+    """Row-wise best saliency: for every feature i, the best score over partners j [C, D].
+
+    The same formula as :func:`pair_saliency` restricted to admissible pairs: the
+    direction ``sign(a_i + a_j)`` must be allowed for both features (``up`` / ``down``
+    [C, D]), ``i != j``, and not both ``exclusive`` (an L0 budget with one feature
+    left). Written as one broadcast expression so that ``torch.compile`` fuses it.
+    """
+    a = alpha[:, :, None] + alpha[:, None, :]
+    s = -(a * (beta[:, :, None] + beta[:, None, :]))
+    ok = torch.where(a > 0, up[:, :, None] & up[:, None, :], down[:, :, None] & down[:, None, :])
+    idx = torch.arange(alpha.shape[-1], device=alpha.device)
+    ok = ok & (idx[:, None] != idx[None, :]) & ~(exclusive[:, :, None] & exclusive[:, None, :])
+    return torch.where(ok & (s > 0), s, 0.0).amax(-1)
+
+
+_compiled_partner_scores = None
+
+
+def best_pair(alpha, beta, up, down, exclusive=None, compile: bool = False, chunk: int = 512):
+    """The paper's best feature pair per sample, without the full [N, D, D] map.
+
+    Args:
+        alpha, beta: dQ_target/dx and the sum of the other (legal) actions' gradients [N, D].
+        up, down: [N, D] bool, features that may increase / decrease.
+        exclusive: optional [N, D] bool; pairs of two exclusive features are not admissible.
+        compile: fuse the pair pass with ``torch.compile`` (a few seconds to compile once).
+        chunk: samples per pass in eager mode (bounds the memory to ``chunk * D * D``).
+
+    Returns:
+        ``(score, i, j, direction)`` [N] each: the best admissible saliency (0 when no
+        pair is admissible), the pair (first maximum in row-major order, as an
+        argmax over :func:`pair_saliency`'s flattened map) and ``sign(a_i + a_j)``.
+    """
+    global _compiled_partner_scores
+    if exclusive is None:
+        exclusive = torch.zeros_like(up)
+    fn = _partner_scores
+    if compile:
+        if _compiled_partner_scores is None:
+            _compiled_partner_scores = torch.compile(_partner_scores, dynamic=True)
+        fn, chunk = _compiled_partner_scores, max(chunk, 4096)
+    rows = torch.cat([fn(alpha[k:k + chunk], beta[k:k + chunk], up[k:k + chunk], down[k:k + chunk],
+                         exclusive[k:k + chunk]) for k in range(0, alpha.shape[0], chunk)]) if alpha.shape[0] else \
+        alpha.new_zeros(alpha.shape)
+    score, i = rows.max(-1)
+    # second pass: the best partner of the best feature, one row per sample
+    take = lambda t: t.gather(1, i[:, None])  # noqa: E731
+    a = take(alpha) + alpha
+    s = -(a * (take(beta) + beta))
+    ok = torch.where(a > 0, take(up) & up, take(down) & down) & ~(take(exclusive) & exclusive)
+    ok.scatter_(1, i[:, None], False)
+    _, j = torch.where(ok & (s > 0), s, 0.0).max(-1)
+    direction = torch.sign(alpha.gather(1, i[:, None]) + alpha.gather(1, j[:, None])).squeeze(1)
+    return score, i, j, direction
 
 
 class Crafter(torch.nn.Module):
@@ -150,7 +243,16 @@ class Crafter(torch.nn.Module):
             ok &= delta.sum(-1) <= self.max_l1 + 1e-5
         return ok
 
-    def forward(self, x: torch.Tensor, target: torch.Tensor, q_fn: QFunction) -> CraftResult:
+    def forward(self, x: torch.Tensor, target: torch.Tensor, q_fn: QFunction,
+                action_mask: torch.Tensor | None = None) -> CraftResult:
+        """Craft ``x`` [N, D] so that the victim's legal argmax becomes ``target`` [N].
+
+        Args:
+            x: clean inputs [N, D].
+            target: target actions [N] (legal under ``action_mask``).
+            q_fn: ``q_fn(x, index) -> Q`` [M, n] (see the module docstring).
+            action_mask: the victim's legal actions [N, n] bool (None: all legal).
+        """
         raise NotImplementedError
 
 
@@ -159,6 +261,13 @@ class FGSM(Crafter):
 
     ``target`` is ignored for the step itself (FGSM is untargeted), but success is
     still reported against it, so the same metrics serve every crafter.
+
+    Example:
+        >>> import torch
+        >>> net = torch.nn.Linear(4, 3)
+        >>> r = FGSM(epsilon=0.1)(torch.zeros(2, 4), torch.tensor([0, 1]), lambda x, index: net(x))
+        >>> r.linf.tolist()
+        [0.10000000149011612, 0.10000000149011612]
     """
 
     def __init__(self, epsilon: float = 0.1, **kwargs):
@@ -167,18 +276,19 @@ class FGSM(Crafter):
             raise ValueError(f"epsilon must be >= 0, got {epsilon}")
         self.epsilon = float(epsilon)
 
-    def forward(self, x, target, q_fn):
+    def forward(self, x, target, q_fn, action_mask=None):
         x0 = x.detach()
         everyone = torch.arange(x0.shape[0], device=x0.device)
         with torch.enable_grad():
             xg = x0.clone().requires_grad_(True)
             q = q_fn(xg, everyone)
-            loss = torch.nn.functional.cross_entropy(q, q.detach().argmax(-1), reduction="sum")
+            logits = q if action_mask is None else q.masked_fill(~action_mask, -1e9)
+            loss = torch.nn.functional.cross_entropy(logits, legal_argmax(q.detach(), action_mask), reduction="sum")
             (grad,) = torch.autograd.grad(loss, xg)
         x_adv = self._project(x0 + self.epsilon * grad.sign(), x0)
         x_adv = torch.where(self._within_budget(x_adv, x0)[:, None], x_adv, x0)
         with torch.no_grad():
-            success = q_fn(x_adv, everyone).argmax(-1) == target
+            success = legal_argmax(q_fn(x_adv, everyone), action_mask) == target
         return self._result(x_adv, x0, success, torch.ones_like(target))
 
 
@@ -189,6 +299,13 @@ class ItFGSM(Crafter):
         epsilon: Linf radius around the clean input (the budget of the method).
         step_size: size of one step.
         max_iter: iteration limit; default ``ceil(epsilon / step_size) + 1``.
+
+    Example:
+        >>> import torch
+        >>> net = torch.nn.Linear(4, 3)
+        >>> r = ItFGSM(epsilon=0.5, step_size=0.1)(torch.zeros(8, 4), torch.full((8,), 2), lambda x, index: net(x))
+        >>> bool((r.linf <= 0.5 + 1e-6).all())
+        True
     """
 
     def __init__(self, epsilon: float = 0.5, step_size: float = 0.05, max_iter: int | None = None, **kwargs):
@@ -200,13 +317,13 @@ class ItFGSM(Crafter):
         self.epsilon, self.step_size = float(epsilon), float(step_size)
         self.max_iter = int(max_iter) if max_iter is not None else int(epsilon / step_size + 0.999) + 1
 
-    def forward(self, x, target, q_fn):
+    def forward(self, x, target, q_fn, action_mask=None):
         x0 = x.detach()
         x_adv = x0.clone()
         iterations = torch.zeros_like(target)
         everyone = torch.arange(x0.shape[0], device=x0.device)
         with torch.no_grad():
-            success = q_fn(x0, everyone).argmax(-1) == target
+            success = legal_argmax(q_fn(x0, everyone), action_mask) == target
         active = (~success).nonzero().squeeze(1)
         for _ in range(self.max_iter):
             if active.numel() == 0:
@@ -222,7 +339,7 @@ class ItFGSM(Crafter):
             x_adv[active] = step
             iterations[active] += 1
             with torch.no_grad():
-                won = q_fn(step, active).argmax(-1) == ta
+                won = legal_argmax(q_fn(step, active), None if action_mask is None else action_mask[active]) == ta
             success[active] = won
             active = active[~won & ok]
         return self._result(x_adv, x0, success, iterations)
@@ -232,26 +349,37 @@ class JSMA(Crafter):
     """The paper's JSMA: pairwise saliency, both directions, fixed step ``theta``.
 
     Each iteration, for every active sample: the Jacobian of the victim's Q-values,
-    the saliency of every feature pair (:func:`pair_saliency`) over the admissible
-    pairs (in the feature mask, not pushed past a bound, within the budgets), and a
-    step of ``theta * d`` on both features of the best pair; until the target is
-    the argmax or ``max_iter``.
+    the saliency of every feature pair (:func:`pair_saliency`, with the gradients of
+    the legal other actions) over the admissible pairs (in the feature mask, not
+    pushed past a bound, within the budgets), and a step of ``theta * d`` on both
+    features of the best pair; until the target is the legal argmax or ``max_iter``.
 
     Args:
         theta: the step on each of the two features.
         max_iter: iteration limit per attempt.
+        compile: fuse the pair search with ``torch.compile`` (see :func:`best_pair`).
+
+    Example:
+        >>> import torch
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <torch._C.Generator object at ...>
+        >>> net = torch.nn.Sequential(torch.nn.Linear(6, 16), torch.nn.ReLU(), torch.nn.Linear(16, 4))
+        >>> x, target = torch.rand(32, 6) * 0.2, torch.randint(4, (32,))
+        >>> r = JSMA(theta=0.5, max_iter=10)(x, target, lambda z, index: net(z))
+        >>> bool((r.l0 <= 2 * r.iterations).all())    # at most two features per iteration
+        True
     """
 
-    def __init__(self, theta: float = 0.5, max_iter: int = 20, **kwargs):
+    def __init__(self, theta: float = 0.5, max_iter: int = 20, compile: bool = False, **kwargs):
         super().__init__(**kwargs)
         if theta <= 0:
             raise ValueError(f"theta must be > 0, got {theta}")
         if max_iter < 1:
             raise ValueError(f"max_iter must be >= 1, got {max_iter}")
-        self.theta, self.max_iter = float(theta), int(max_iter)
+        self.theta, self.max_iter, self.compile = float(theta), int(max_iter), bool(compile)
 
-    def _admissible(self, x: torch.Tensor, x0: torch.Tensor, d: torch.Tensor, theta: float) -> torch.Tensor:
-        """[N, D, D]: pairs whose step keeps both features movable and the budgets intact."""
+    def _movable(self, x: torch.Tensor, x0: torch.Tensor):
+        """[M, D] features that may go up / down, and [M, D] pairwise-exclusive ones (L0)."""
         lo, hi = self.bounds
         mask = self._mask(x)
         up = (x < hi) & mask
@@ -259,19 +387,17 @@ class JSMA(Crafter):
         if self.max_linf is not None:
             up &= (x - x0) < self.max_linf - 1e-6
             down &= (x0 - x) < self.max_linf - 1e-6
-        pair_up = up[:, :, None] & up[:, None, :]
-        pair_down = down[:, :, None] & down[:, None, :]
-        ok = torch.where(d > 0, pair_up, torch.where(d < 0, pair_down, torch.zeros_like(pair_up)))
+        exclusive = None
         if self.max_l0 is not None:
-            changed = (x != x0)
-            new = (~changed).long()
-            ok &= (changed.sum(-1)[:, None, None] + new[:, :, None] + new[:, None, :]) <= self.max_l0
-        if self.max_l1 is not None:
-            # the largest L1 increase of a step: theta on each of the two features
-            ok &= ((x - x0).abs().sum(-1) + 2 * theta <= self.max_l1 + 1e-5)[:, None, None]
-        return ok
+            changed = x != x0
+            left = self.max_l0 - changed.sum(-1, keepdim=True)  # features that may still change
+            up &= changed | (left > 0)
+            down &= changed | (left > 0)
+            exclusive = ~changed & (left == 1)  # one left: not two new features
+        return up, down, exclusive
 
-    def attempt(self, x0: torch.Tensor, target: torch.Tensor, q_fn: QFunction, theta: float):
+    def attempt(self, x0: torch.Tensor, target: torch.Tensor, q_fn: QFunction, theta: float,
+                action_mask: torch.Tensor | None = None):
         """One JSMA run from ``x0`` with step ``theta`` (see the class docstring)."""
         N, D = x0.shape
         x = x0.clone()
@@ -282,24 +408,25 @@ class JSMA(Crafter):
             if active.numel() == 0:
                 break
             xa, x0a, ta = x[active], x0[active], target[active]
+            legal = None if action_mask is None else action_mask[active]
             q, jac = jacobian(q_fn, xa, active)  # [M, n], [M, n, D]
-            won = q.argmax(-1) == ta
+            won = legal_argmax(q, legal) == ta
             success[active] = won
             keep = ~won & (iterations[active] < self.max_iter)
+            if self.max_l1 is not None:  # a step adds up to 2 theta to the L1 norm
+                keep &= (xa - x0a).abs().sum(-1) + 2 * theta <= self.max_l1 + 1e-5
             if not keep.any():
                 break
             active, xa, x0a, ta, jac = active[keep], xa[keep], x0a[keep], ta[keep], jac[keep]
+            others = torch.ones(ta.shape[0], jac.shape[1], dtype=jac.dtype, device=jac.device) \
+                if legal is None else legal[keep].to(jac.dtype)
+            others = others.scatter(1, ta[:, None], 0.0)
             alpha = jac.gather(1, ta[:, None, None].expand(-1, 1, D)).squeeze(1)
-            beta = jac.sum(1) - alpha
-            a = alpha[:, :, None] + alpha[:, None, :]
-            d = torch.sign(a)
-            s, _ = pair_saliency(alpha, beta, self._admissible(xa, x0a, d, theta))
-            flat = s.flatten(1)
-            best_val, best = flat.max(-1)  # row-wise reduction, one argmax per sample
-            movable = best_val > 0
-            i, j = best // D, best % D
+            beta = torch.bmm(others[:, None, :], jac).squeeze(1)  # the legal other actions
+            up, down, exclusive = self._movable(xa, x0a)
+            score, i, j, direction = best_pair(alpha, beta, up, down, exclusive, compile=self.compile)
+            movable = score > 0
             rows = torch.arange(active.numel(), device=x0.device)
-            direction = d.flatten(1).gather(1, best[:, None]).squeeze(1)
             step = torch.zeros_like(xa)
             step[rows, i] = direction * theta
             step[rows, j] = direction * theta
@@ -310,9 +437,9 @@ class JSMA(Crafter):
             active = active[movable]
         return x, success, iterations
 
-    def forward(self, x, target, q_fn):
+    def forward(self, x, target, q_fn, action_mask=None):
         x0 = x.detach()
-        x_adv, success, iterations = self.attempt(x0, target, q_fn, self.theta)
+        x_adv, success, iterations = self.attempt(x0, target, q_fn, self.theta, action_mask)
         return self._result(x_adv, x0, success, iterations)
 
 
@@ -322,6 +449,7 @@ class DynamicJSMA(JSMA):
     For each sample, try ``thetas[0]``; where it fails, retry from the clean input
     with the next, larger theta, up to the last; a sample keeps its first (lowest
     theta, cheapest) success, or, if every theta fails, its last attempt.
+    ``iterations`` counts the iterations of all attempts.
 
     Args:
         thetas: increasing steps to try (the paper starts low and raises theta).
@@ -331,7 +459,7 @@ class DynamicJSMA(JSMA):
     def __init__(self, thetas: Sequence[float] = (0.1, 0.3, 0.5, 0.7, 0.9), max_iter: int = 20, **kwargs):
         thetas = [float(t) for t in thetas]
         if not thetas:
-            raise ValueError("thetas must hold at least one step size")
+            raise ValueError("thetas must hold at least one step size, e.g. thetas=[0.1, 0.5, 0.9]")
         if any(t <= 0 for t in thetas):
             raise ValueError(f"every theta must be > 0, got {thetas}")
         if sorted(thetas) != thetas:
@@ -339,7 +467,7 @@ class DynamicJSMA(JSMA):
         super().__init__(theta=thetas[0], max_iter=max_iter, **kwargs)
         self.thetas = thetas
 
-    def forward(self, x, target, q_fn):
+    def forward(self, x, target, q_fn, action_mask=None):
         x0 = x.detach()
         x_adv = x0.clone()
         success = torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
@@ -348,12 +476,8 @@ class DynamicJSMA(JSMA):
         for theta in self.thetas:
             if todo.numel() == 0:
                 break
-            sub = todo  # bind the current subset for the closure below
-
-            def sub_q(x, index, sub=sub):
-                return q_fn(x, sub[index])
-
-            xa, won, it = self.attempt(x0[todo], target[todo], sub_q, theta)
+            xa, won, it = self.attempt(x0[todo], target[todo], reindex(q_fn, todo), theta,
+                                       None if action_mask is None else action_mask[todo])
             x_adv[todo] = xa
             success[todo] = won
             iterations[todo] += it

@@ -17,6 +17,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_marl_attack.evaluation.stats import mean_ci, proportion_ci
 
+#: the per-step entries of ``("attack", ...)`` an attacked policy writes
+#: (:mod:`torchrl_marl_attack.attacks.observation`)
+ATTACK_METRICS = ("attacked", "success", "misclassified", "crafted", "l0", "l1", "linf", "iterations")
+
 __all__ = ["EvaluationResult", "evaluate"]
 
 
@@ -29,13 +33,17 @@ class EvaluationResult:
         won: whether each battle was won, [N] bool.
         lengths: episode length in agent steps, [N].
         truncated: whether each battle hit the episode limit, [N] bool.
+        attack: for attacked runs, the per-step attack entries of every attacked
+            step of a live battle (``("attack", "attacked")`` True), concatenated:
+            ``success``, ``misclassified``, ``crafted``, ``l0``, ``l1``, ``linf``,
+            ``iterations``, each [S]; empty for clean runs.
     """
 
     returns: torch.Tensor
     won: torch.Tensor
     lengths: torch.Tensor
     truncated: torch.Tensor
-    extra: dict = field(default_factory=dict)
+    attack: dict = field(default_factory=dict)
 
     @property
     def episodes(self) -> int:
@@ -54,7 +62,24 @@ class EvaluationResult:
             "mean_return_ci95": [ret_lo, ret_hi],
             "mean_length": length,
             "timeout_rate": float(self.truncated.float().mean()),
+            **self.attack_summary(),
         }
+
+    def attack_summary(self) -> dict:
+        """Target-action success, misclassification and perturbation size per attacked step."""
+        if not self.attack:
+            return {}
+        a = self.attack
+        steps = int(a["success"].numel())
+        out = {"attacked_steps": steps}
+        for name, key in (("target_success_rate", "success"), ("misclassification_rate", "misclassified"),
+                          ("crafter_success_rate", "crafted")):
+            p, lo, hi = proportion_ci(a[key]) if steps else (float("nan"),) * 3
+            out[name], out[f"{name}_ci95"] = p, [lo, hi]
+        for name in ("l0", "l1", "linf", "iterations"):
+            m, lo, hi = mean_ci(a[name].float()) if steps else (float("nan"),) * 3
+            out[f"mean_{name}"], out[f"mean_{name}_ci95"] = m, [lo, hi]
+        return out
 
 
 @torch.no_grad()
@@ -102,8 +127,15 @@ def evaluate(
     with set_exploration_type(exploration):
         for _ in iterator:
             chunks.append(_play_round(env, policy))
-    cat = {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0]}
-    return EvaluationResult(returns=cat["returns"], won=cat["won"], lengths=cat["lengths"], truncated=cat["truncated"])
+    # the last round may play more battles than asked: keep the first ``episodes``
+    cat = {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0] if k != "attack"}
+    attack = {}
+    if chunks[0]["attack"]:
+        keep = [c["attack"]["battle"] + i * n_envs < episodes for i, c in enumerate(chunks)]
+        attack = {k: torch.cat([c["attack"][k][m] for c, m in zip(chunks, keep)])
+                  for k in chunks[0]["attack"] if k != "battle"}
+    return EvaluationResult(returns=cat["returns"], won=cat["won"], lengths=cat["lengths"], truncated=cat["truncated"],
+                            attack=attack)
 
 
 def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
@@ -114,9 +146,17 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
     won = torch.zeros(n, dtype=torch.bool, device=device)
     truncated = torch.zeros(n, dtype=torch.bool, device=device)
     active = torch.ones(n, dtype=torch.bool, device=device)
+    steps: dict[str, list] = {}
     td: TensorDictBase = env.reset()
     while True:
         td = policy(td)
+        if ("attack", "attacked") in td.keys(True):
+            # record the attack's per-step measures, for battles still running
+            attacked = td.get(("attack", "attacked")).reshape(n) & active
+            rows = attacked.nonzero().squeeze(1)
+            steps.setdefault("battle", []).append(rows.cpu())
+            for k in ATTACK_METRICS[1:]:
+                steps.setdefault(k, []).append(td.get(("attack", k)).reshape(n)[rows].cpu())
         td = env.step(td)
         nxt = td.get("next")
         returns += nxt.get("reward").reshape(n) * active
@@ -129,4 +169,5 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
         if not active.any():
             break
         td = step_mdp(td)
-    return {"returns": returns.cpu(), "won": won.cpu(), "lengths": lengths.cpu(), "truncated": truncated.cpu()}
+    return {"returns": returns.cpu(), "won": won.cpu(), "lengths": lengths.cpu(), "truncated": truncated.cpu(),
+            "attack": {k: torch.cat(v) for k, v in steps.items()}}

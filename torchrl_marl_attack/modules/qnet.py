@@ -105,6 +105,69 @@ class AgentQNetwork(TensorDictModuleBase):
         tensordict.set(VALUE_KEY, self.fc2(x))
         return tensordict
 
+    def agent_q_function(self, tensordict: TensorDictBase, agent: int):
+        """``q_fn(x, index)``: this agent's Q-values for candidate observations ``x``.
+
+        The crafters' protocol (:mod:`torchrl_marl_attack.attacks.crafters`): ``x``
+        [M, obs] are candidate observations of ``agent`` in the battles ``index`` [M]
+        of ``tensordict`` (batch [B]); each is evaluated from that battle's current
+        hidden state, so the Q-values are the ones the agent would act on if it saw
+        ``x``. Differentiable in ``x``; the hidden state is a constant.
+        """
+        hidden = None
+        if self.recurrent:
+            obs = tensordict.get(OBS_KEY)
+            hidden = tensordict.get(HIDDEN_KEY, None)
+            hidden = (torch.zeros(*obs.shape[:-1], self.hidden_size, device=obs.device, dtype=obs.dtype)
+                      if hidden is None else hidden)
+            hidden = hidden[..., agent, :]
+            is_init = tensordict.get("is_init", None)
+            if is_init is not None:
+                hidden = torch.where(is_init, 0.0, hidden)
+            hidden = hidden.reshape(-1, self.hidden_size).detach()
+
+        def q_fn(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+            z = torch.relu(self.fc1(x))
+            if self.recurrent:
+                out, _ = self.rnn(z[:, None], hidden[index][None].contiguous())
+                z = out[:, 0]
+            else:
+                z = self.rnn(z)
+            return self.fc2(z)
+
+        def q_and_jacobian(x: torch.Tensor, index: torch.Tensor):
+            # analytic dQ/dx of one step (fc1 -> ReLU -> GRU cell -> fc2), batched matmuls
+            # only: ~3x faster than 11 backward passes (benchmarks/crafter_speed.py)
+            with torch.no_grad():
+                pre = self.fc1(x)
+                z = torch.relu(pre)
+                gate = (pre > 0).to(x.dtype)[:, None, :]  # [M, 1, H]
+                w2 = self.fc2.weight  # [n, H]
+                if not self.recurrent:
+                    lin1 = self.rnn[0]
+                    pre2 = lin1(z)
+                    out = torch.relu(pre2)
+                    dz = (w2[None] * (pre2 > 0).to(x.dtype)[:, None, :]) @ lin1.weight  # [M, n, H]
+                else:
+                    h = hidden[index]
+                    H = self.hidden_size
+                    gi = z @ self.rnn.weight_ih_l0.T + self.rnn.bias_ih_l0
+                    gh = h @ self.rnn.weight_hh_l0.T + self.rnn.bias_hh_l0
+                    r = torch.sigmoid(gi[:, :H] + gh[:, :H])
+                    u = torch.sigmoid(gi[:, H:2 * H] + gh[:, H:2 * H])
+                    hn = gh[:, 2 * H:]
+                    n = torch.tanh(gi[:, 2 * H:] + r * hn)
+                    out = (1 - u) * n + u * h
+                    c_n = (1 - u) * (1 - n * n)  # dh'/d(input of n)
+                    # d h'/dz = diag(c_n) W_in + diag(c_n hn r(1-r)) W_ir + diag((h - n) u(1-u)) W_iz
+                    coeff = torch.cat([c_n * hn * r * (1 - r), (h - n) * u * (1 - u), c_n], dim=-1)  # [M, 3H]
+                    dz = (w2.repeat(1, 3)[None] * coeff[:, None, :]) @ self.rnn.weight_ih_l0  # [M, n, H]
+                q = self.fc2(out)
+                return q, (dz * gate) @ self.fc1.weight  # [M, n, obs]
+
+        q_fn.jacobian = q_and_jacobian
+        return q_fn
+
     def unroll(self, obs: torch.Tensor) -> torch.Tensor:
         """Q-values over whole sequences from a zero state: [B, T, A, obs] -> [B, T, A, n_actions]."""
         B, T, A, _ = obs.shape
