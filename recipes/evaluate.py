@@ -4,9 +4,14 @@
     python recipes/evaluate.py checkpoint=outputs/train_team/3m_seed0/best.safetensors episodes=500
     python recipes/evaluate.py episodes=200 seed=3 device=cuda
     python recipes/evaluate.py attack=direct target=owr victim=0 episodes=500
+    python recipes/evaluate.py attack=perturb target=lw crafter=djsma episodes=200
+    python recipes/evaluate.py attack=perturb target=lw crafter=jsma crafter_options.theta=0.9
 
 ``results.json`` (in ``output_dir``) holds ``win_rate``, ``mean_return``, their 95%
-confidence intervals, ``episodes`` and the run's settings; it is written atomically.
+confidence intervals, ``episodes`` and the run's settings; an attacked run
+(``attack=perturb``) adds ``target_success_rate``, ``misclassification_rate``,
+``mean_l1``, ``mean_l0``, ``mean_linf`` (per attacked step, with intervals). It is
+written atomically.
 """
 
 from __future__ import annotations
@@ -20,9 +25,16 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import torchrl_marl_attack as tma
-from torchrl_marl_attack.attacks import TARGET_POLICIES, make_direct_control_policy, make_target_policy
+from torchrl_marl_attack.attacks import (
+    CRAFTERS,
+    TARGET_POLICIES,
+    make_crafter,
+    make_direct_control_policy,
+    make_observation_attack_policy,
+    make_target_policy,
+)
 from torchrl_marl_attack.evaluation import evaluate
-from torchrl_marl_attack.modules import team_env
+from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.pretrained import (
     PRETRAINED_ADVERSARIES,
     load_adversary,
@@ -34,26 +46,41 @@ from torchrl_marl_attack.pretrained import (
 from torchrl_marl_attack.utils import atomic_json
 
 
+ATTACKS = ("none", "direct", "perturb")
+
+
 def build_attack(cfg: DictConfig, team, env):
-    """The target policy of ``cfg`` (None without an attack); every check before any battle."""
+    """The attacked policy of ``cfg`` (the team's own without an attack); every check before any battle."""
     attack = str(cfg.get("attack", "none")).lower()
-    if attack in ("none", "null"):
-        return None
-    if attack != "direct":
-        raise ValueError(f"unknown attack {cfg.attack!r}; choose 'none' or 'direct'")
+    if attack == "null":
+        attack = "none"
+    if attack not in ATTACKS:
+        raise ValueError(f"unknown attack {cfg.attack!r}; choose one of {list(ATTACKS)}")
+    if attack == "none":
+        return make_direct_control_policy(team, None)
     if cfg.target is None:
-        raise ValueError(f"attack=direct needs target=<one of {list(TARGET_POLICIES)}>")
-    target = str(cfg.target).lower()
+        raise ValueError(f"attack={attack} needs target=<one of {list(TARGET_POLICIES)}>")
+    target_name = str(cfg.target).lower()
     adversary = None
-    if target in ("ow", "owr"):
+    if target_name in ("ow", "owr"):
         if cfg.get("adversary"):
             adversary = load_adversary(cfg.adversary, env=env, device=cfg.device)
         else:
-            name = f"{target}_{env.map.name}"
+            name = f"{target_name}_{env.map.name}"
             if name not in PRETRAINED_ADVERSARIES:
-                raise ValueError(f"no shipped {target} adversary for map {env.map.name!r}; pass adversary=<path>")
+                raise ValueError(f"no shipped {target_name} adversary for map {env.map.name!r}; pass adversary=<path>")
             adversary = load_pretrained_adversary(name, env=env, device=cfg.device)
-    return make_target_policy(target, team, int(cfg.victim), env.n_agents, adversary=adversary, seed=int(cfg.seed))
+    target = make_target_policy(target_name, team, int(cfg.victim), env.n_agents, adversary=adversary,
+                                seed=int(cfg.seed))
+    if attack == "direct":
+        return make_direct_control_policy(team, target)
+    if cfg.crafter is None:
+        raise ValueError(f"attack=perturb needs crafter=<one of {list(CRAFTERS)}>")
+    options = OmegaConf.to_container(cfg.crafter_options, resolve=True) if cfg.get("crafter_options") else {}
+    crafter = make_crafter(cfg.crafter, layout=env.layout, **options)
+    victim = int(cfg.victim)
+    return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter,
+                                          lambda td: team.qnet.agent_q_function(td, victim)).to(cfg.device)
 
 
 def run(cfg: DictConfig) -> dict:
@@ -65,24 +92,33 @@ def run(cfg: DictConfig) -> dict:
     parallel = min(int(cfg.parallel), int(cfg.episodes))
     env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed)
     team = load_team(path, env=env, device=cfg.device)  # refuses a checkpoint of another map
-    target = build_attack(cfg, team, env)
-    policy = make_direct_control_policy(team, target)
+    policy = build_attack(cfg, team, env)
     start = time.perf_counter()
     result = evaluate(team_env(env, team.qnet), policy, episodes=cfg.episodes, progress=True)
     summary = result.summary()
     summary.update(checkpoint=str(cfg.checkpoint), map=map_name, seed=int(cfg.seed), device=str(cfg.device),
                    attack=str(cfg.get("attack", "none")), target=cfg.get("target"), victim=int(cfg.get("victim", 0)),
+                   crafter=cfg.get("crafter") if str(cfg.get("attack")) == "perturb" else None,
+                   crafter_options=OmegaConf.to_container(cfg.crafter_options, resolve=True)
+                   if str(cfg.get("attack")) == "perturb" else None,
                    wall_s=time.perf_counter() - start)
     out = Path(cfg.output_dir)
     atomic_json(summary, out / "results.json")
     lo, hi = summary["win_rate_ci95"]
     rlo, rhi = summary["mean_return_ci95"]
-    attack = "no attack" if target is None else f"direct control of agent {cfg.victim} by {cfg.target}"
+    attack = {"none": "no attack", "direct": f"direct control of agent {cfg.victim} by {cfg.target}",
+              "perturb": f"{cfg.crafter} on agent {cfg.victim}'s observation, target {cfg.target}"}[str(cfg.attack)]
     print(f"\n{map_name}, {summary['episodes']} battles, checkpoint {cfg.checkpoint}, {attack}, seed {cfg.seed}\n")
     print("| win rate (95% CI) | mean return (95% CI) | mean length | timeouts | wall |")
     print("|---|---|---|---|---|")
     print(f"| {summary['win_rate']:.1%} ({lo:.1%}-{hi:.1%}) | {summary['mean_return']:.2f} ({rlo:.2f}-{rhi:.2f}) "
           f"| {summary['mean_length']:.1f} | {summary['timeout_rate']:.1%} | {summary['wall_s']:.1f} s |")
+    if "target_success_rate" in summary:
+        print("\n| target-action success | misclassification | mean L1 | mean L0 | mean Linf | attacked steps |")
+        print("|---|---|---|---|---|---|")
+        print(f"| {summary['target_success_rate']:.1%} | {summary['misclassification_rate']:.1%} "
+              f"| {summary['mean_l1']:.2f} | {summary['mean_l0']:.1f} | {summary['mean_linf']:.2f} "
+              f"| {summary['attacked_steps']} |")
     print(f"\nwrote {out / 'results.json'}")
     return summary
 

@@ -5,7 +5,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, DynamicJSMA, ItFGSM, pair_saliency
+from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, DynamicJSMA, ItFGSM, best_pair, legal_argmax, pair_saliency
 
 D, N_ACT = 12, 5
 
@@ -22,6 +22,13 @@ def _setup(seed, n=24):
     return net, x, target, mask
 
 
+def _legal(seed, target):
+    """Random legal-action masks that always allow the target."""
+    g = torch.Generator().manual_seed(seed + 1)
+    legal = torch.rand(target.shape[0], N_ACT, generator=g) > 0.4
+    return legal.scatter(1, target[:, None], True)
+
+
 CRAFTERS = {
     "fgsm": lambda **kw: FGSM(epsilon=0.3, **kw),
     "itfgsm": lambda **kw: ItFGSM(epsilon=0.6, step_size=0.1, **kw),
@@ -32,11 +39,12 @@ CRAFTERS = {
 
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 10_000), name=st.sampled_from(sorted(CRAFTERS)),
-       budget=st.sampled_from([{}, {"max_l1": 1.5}, {"max_linf": 0.25}, {"max_l0": 3}]))
-def test_crafter_invariants(seed, name, budget):
+       budget=st.sampled_from([{}, {"max_l1": 1.5}, {"max_linf": 0.25}, {"max_l0": 3}]), masked=st.booleans())
+def test_crafter_invariants(seed, name, budget, masked):
     net, x, target, mask = _setup(seed)
+    legal = _legal(seed, target) if masked else None
     crafter = CRAFTERS[name](feature_mask=mask, **budget)
-    r = crafter(x, target, lambda z, index: net(z))
+    r = crafter(x, target, lambda z, index: net(z), legal)
     delta = r.x - x
     assert r.x.min() >= -1 and r.x.max() <= 1  # bounds
     assert (delta[:, ~mask] == 0).all()  # masked features never change
@@ -53,7 +61,48 @@ def test_crafter_invariants(seed, name, budget):
         assert (r.l0 <= budget["max_l0"]).all()
     # reported success is true success
     with torch.no_grad():
-        assert torch.equal(r.success, net(r.x).argmax(-1) == target)
+        assert torch.equal(r.success, legal_argmax(net(r.x), legal) == target)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), exclusive=st.booleans())
+def test_two_pass_pair_search_equals_the_full_saliency_map(seed, exclusive):
+    g = torch.Generator().manual_seed(seed)
+    n, d = 16, 10
+    alpha, beta = torch.randn(n, d, generator=g), torch.randn(n, d, generator=g)
+    up, down = torch.rand(n, d, generator=g) > 0.3, torch.rand(n, d, generator=g) > 0.3
+    excl = (torch.rand(n, d, generator=g) > 0.5) if exclusive else torch.zeros(n, d, dtype=torch.bool)
+    a = alpha[:, :, None] + alpha[:, None, :]
+    admissible = torch.where(a > 0, up[:, :, None] & up[:, None, :], down[:, :, None] & down[:, None, :])
+    admissible &= ~(excl[:, :, None] & excl[:, None, :])
+    s, sign = pair_saliency(alpha, beta, admissible)
+    full_best, full_idx = s.flatten(1).max(-1)
+    score, i, j, direction = best_pair(alpha, beta, up, down, excl, chunk=5)  # chunks smaller than the batch
+    assert torch.allclose(score, full_best)
+    found = score > 0
+    assert torch.equal((i * d + j)[found], full_idx[found])
+    assert torch.equal(direction[found], sign.flatten(1).gather(1, full_idx[:, None]).squeeze(1)[found])
+
+
+def test_compiled_pair_search_matches_eager():
+    g = torch.Generator().manual_seed(0)
+    alpha, beta = torch.randn(64, 20, generator=g), torch.randn(64, 20, generator=g)
+    up, down = torch.rand(64, 20, generator=g) > 0.2, torch.rand(64, 20, generator=g) > 0.2
+    eager = best_pair(alpha, beta, up, down)
+    compiled = best_pair(alpha, beta, up, down, compile=True)
+    for e, c in zip(eager, compiled):
+        assert torch.allclose(e.float(), c.float())
+
+
+def test_masked_jsma_ignores_illegal_actions():
+    """An illegal action with the highest Q must not stop the victim from taking the target."""
+    net, x, target, _ = _setup(4, n=32)
+    legal = _legal(4, target)
+    r = JSMA(theta=0.3, max_iter=30)(x, target, lambda z, index: net(z), legal)
+    with torch.no_grad():
+        q = net(r.x)
+    assert torch.equal(r.success, legal_argmax(q, legal) == target)
+    assert r.success.float().mean() > 0.5
 
 
 def test_first_jsma_pair_matches_a_brute_force_saliency():

@@ -56,6 +56,39 @@ def test_evaluate_recipe_refuses_a_checkpoint_of_another_map(tmp_path):
         run(_eval_cfg(tmp_path, checkpoint=str(tmp_path / "team.safetensors"), episodes=0))
 
 
+def test_evaluate_recipe_runs_the_observation_attack(tmp_path):
+    from evaluate import run
+
+    _checkpoint(tmp_path / "team.safetensors")
+    summary = run(_eval_cfg(tmp_path, checkpoint=str(tmp_path / "team.safetensors"), episodes=6, parallel=6,
+                            attack="perturb", target="lw", crafter="jsma", victim=1,
+                            **{"crafter_options.compile": False, "crafter_options.theta": 0.9,
+                               "crafter_options.continuous_only": True}))
+    written = json.loads((tmp_path / "eval" / "results.json").read_text())
+    for key in ("target_success_rate", "misclassification_rate", "mean_l1", "mean_l0", "mean_linf", "win_rate"):
+        assert key in written and written[key] == summary[key]
+    assert written["crafter"] == "jsma" and written["crafter_options"]["theta"] == 0.9
+
+
+@pytest.mark.parametrize("override, message", [
+    ({"attack": "poke", "target": "lw"}, "unknown attack"),
+    ({"attack": "perturb", "target": "worst"}, "unknown target policy"),
+    ({"attack": "perturb", "target": "lw"}, "needs crafter"),
+    ({"attack": "perturb", "target": "lw", "crafter": "cw"}, "unknown crafter"),
+    ({"attack": "perturb", "target": "lw", "crafter": "jsma", "crafter_options.theta": 0.0}, "theta must be > 0"),
+    ({"attack": "perturb", "target": "lw", "crafter": "djsma", "crafter_options.thetas": []}, "at least one"),
+    ({"attack": "perturb", "target": "lw", "crafter": "fgsm", "crafter_options.epsilon": -0.1}, "epsilon"),
+    ({"attack": "perturb", "target": "lw", "crafter": "jsma", "victim": 7}, "outside the team"),
+])
+def test_evaluate_recipe_refuses_bad_attacks_before_any_battle(tmp_path, override, message):
+    from evaluate import run
+
+    _checkpoint(tmp_path / "team.safetensors")
+    with pytest.raises(ValueError, match=message):
+        run(_eval_cfg(tmp_path, checkpoint=str(tmp_path / "team.safetensors"), episodes=4, **override))
+    assert not (tmp_path / "eval" / "results.json").exists()
+
+
 def test_demo_runs_and_writes_json(tmp_path):
     out = tmp_path / "demo.json"
     proc = subprocess.run([sys.executable, str(ROOT / "recipes" / "demo.py"), "--map", "3m", "--battles", "64",

@@ -3,7 +3,20 @@
 checkpoint: pretrained:qmix_2s3z   # or a path to a .safetensors team checkpoint
 map: null                          # default: the checkpoint's map
 attack: none                       # none | direct (the victim's action replaced by the target policy's)
-target: null                       # with attack=direct: random | lw | qmix_worst | ow | owr
+                                   # | perturb (the victim's observation perturbed to lure it into the target)
+target: null                       # with attack=direct|perturb: random | lw | qmix_worst | ow | owr
+crafter: null                      # with attack=perturb: fgsm | itfgsm | jsma | djsma
+crafter_options:                   # see torchrl_marl_attack.attacks.make_crafter
+  continuous_only: false           # perturb only the continuous features (the paper's variant)
+  theta: 0.5                       # jsma
+  thetas: [0.1, 0.3, 0.5, 0.7, 0.9]  # djsma: tried in order, from the clean input each time
+  epsilon: 0.5                     # fgsm, itfgsm
+  step_size: 0.05                  # itfgsm
+  max_iter: null                   # default 20 (jsma, djsma), epsilon/step_size + 1 (itfgsm)
+  max_l0: null
+  max_l1: null
+  max_linf: null
+  compile: true                    # fuse jsma's pair search with torch.compile
 victim: 0                          # the attacked agent (2s3z: 0 and 1 are the Stalkers)
 adversary: null                    # for ow/owr: a .safetensors path; default pretrained:<target>_<map>
 episodes: 1000

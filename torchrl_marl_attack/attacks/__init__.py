@@ -9,7 +9,13 @@ from torchrl_marl_attack.attacks.observation import (
     stateless_q,
 )
 
-from torchrl_marl_attack.attacks.factory import TARGET_POLICIES, make_direct_control_policy, make_target_policy
+from torchrl_marl_attack.attacks.factory import (
+    CRAFTERS,
+    TARGET_POLICIES,
+    make_crafter,
+    make_direct_control_policy,
+    make_target_policy,
+)
 from torchrl_marl_attack.attacks.targets import (
     TARGET_KEY,
     VICTIM_MASK_KEY,
@@ -21,6 +27,6 @@ from torchrl_marl_attack.attacks.targets import (
     TargetPolicy,
 )
 
-__all__ = ["FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
+__all__ = ["CRAFTERS", "make_crafter", "FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
            "make_observation_attack_policy", "stateless_q", "TARGET_POLICIES", "make_direct_control_policy", "make_target_policy", "TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
            "TargetPolicy", "VICTIM_MASK_KEY"]

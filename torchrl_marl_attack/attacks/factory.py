@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from tensordict.nn import TensorDictSequential
 
+from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, DynamicJSMA, ItFGSM
 from torchrl_marl_attack.attacks.targets import (
     DirectControl,
     LearnedTarget,
@@ -14,7 +15,7 @@ from torchrl_marl_attack.attacks.targets import (
 )
 from torchrl_marl_attack.modules.qnet import make_team_policy
 
-__all__ = ["TARGET_POLICIES", "make_target_policy", "make_direct_control_policy"]
+__all__ = ["TARGET_POLICIES", "CRAFTERS", "make_target_policy", "make_direct_control_policy", "make_crafter"]
 
 #: Target-policy names accepted by :func:`make_target_policy` (and the recipes).
 TARGET_POLICIES = ("random", "lw", "qmix_worst", "ow", "owr")
@@ -54,3 +55,44 @@ def make_direct_control_policy(team, target: TargetPolicy | None) -> TensorDictS
     if target is None:
         return policy
     return TensorDictSequential(policy, target, DirectControl(target.victim))
+
+
+#: Crafter names accepted by :func:`make_crafter` (and the recipes).
+CRAFTERS = ("fgsm", "itfgsm", "jsma", "djsma")
+
+
+def make_crafter(name: str, layout=None, continuous_only: bool = False, theta: float = 0.5,
+                 thetas=(0.1, 0.3, 0.5, 0.7, 0.9), epsilon: float = 0.5, step_size: float = 0.05,
+                 max_iter: int | None = None, max_l0: int | None = None, max_l1: float | None = None,
+                 max_linf: float | None = None, compile: bool = False):
+    """The crafter ``name`` with its options; every check before any battle.
+
+    Args:
+        name: one of :data:`CRAFTERS`: ``fgsm`` (untargeted, ``epsilon``), ``itfgsm``
+            (``epsilon``, ``step_size``), ``jsma`` (fixed ``theta``), ``djsma``
+            (increasing ``thetas``).
+        layout: the env's :class:`~torchrl_marl_attack.envs.ObservationLayout`, needed
+            for ``continuous_only``.
+        continuous_only: perturb only the continuous features (the paper's variant).
+        max_iter: iteration limit (JSMA family default 20; it-FGSM default from its
+            epsilon and step size).
+        max_l0, max_l1, max_linf: optional budgets, never exceeded.
+        compile: fuse JSMA's pair search with ``torch.compile``.
+    """
+    name = str(name).lower()
+    if name not in CRAFTERS:
+        raise ValueError(f"unknown crafter {name!r}; choose one of {list(CRAFTERS)}")
+    feature_mask = None
+    if continuous_only:
+        if layout is None:
+            raise ValueError("continuous_only needs the env's observation layout (env.layout)")
+        feature_mask = layout.continuous_mask()
+    common = dict(feature_mask=feature_mask, max_l0=max_l0, max_l1=max_l1, max_linf=max_linf)
+    if name == "fgsm":
+        return FGSM(epsilon=epsilon, **common)
+    if name == "itfgsm":
+        return ItFGSM(epsilon=epsilon, step_size=step_size, max_iter=max_iter, **common)
+    jsma_iter = 20 if max_iter is None else max_iter
+    if name == "jsma":
+        return JSMA(theta=theta, max_iter=jsma_iter, compile=compile, **common)
+    return DynamicJSMA(thetas=list(thetas), max_iter=jsma_iter, compile=compile, **common)

@@ -63,7 +63,13 @@ class TargetPolicy(TensorDictModuleBase):
         self.victim = _check_victim(victim, n_agents)
 
     def victim_mask(self, tensordict: TensorDictBase) -> torch.Tensor:
-        mask = tensordict.get(MASK_KEY)
+        mask = tensordict.get(MASK_KEY, None)
+        if mask is None:  # an env without action masks (e.g. VMAS): every action is legal
+            values = tensordict.get(VALUE_KEY, None)
+            if values is None:
+                raise KeyError(f"{type(self).__name__} needs {MASK_KEY} or {VALUE_KEY} to know the victim's actions; "
+                               "place it after the team policy")
+            mask = torch.ones_like(values, dtype=torch.bool)
         if self.victim >= mask.shape[-2]:
             raise ValueError(f"victim {self.victim} is outside the team of {mask.shape[-2]} agents")
         return mask[..., self.victim, :]
