@@ -4,6 +4,7 @@
     python recipes/evaluate.py checkpoint=outputs/train_team/3m_seed0/best.safetensors episodes=500
     python recipes/evaluate.py episodes=200 seed=3 device=cuda
     python recipes/evaluate.py attack=direct target=owr victim=0 episodes=500
+    python recipes/evaluate.py attack=absent victim=0          # diagnostic: the team without agent 0
     python recipes/evaluate.py attack=perturb target=lw crafter=djsma episodes=200
     python recipes/evaluate.py attack=perturb target=lw crafter=jsma crafter_options.theta=0.9
 
@@ -46,7 +47,7 @@ from torchrl_marl_attack.pretrained import (
 from torchrl_marl_attack.utils import atomic_json
 
 
-ATTACKS = ("none", "direct", "perturb")
+ATTACKS = ("none", "absent", "direct", "perturb")
 
 
 def build_attack(cfg: DictConfig, team, env):
@@ -56,7 +57,7 @@ def build_attack(cfg: DictConfig, team, env):
         attack = "none"
     if attack not in ATTACKS:
         raise ValueError(f"unknown attack {cfg.attack!r}; choose one of {list(ATTACKS)}")
-    if attack == "none":
+    if attack in ("none", "absent"):  # absent: the env has removed the victim
         return make_direct_control_policy(team, None)
     if cfg.target is None:
         raise ValueError(f"attack={attack} needs target=<one of {list(TARGET_POLICIES)}>")
@@ -90,7 +91,8 @@ def run(cfg: DictConfig) -> dict:
     path = resolve_team_path(cfg.checkpoint)
     map_name = cfg.map or read_metadata(path)["map"]
     parallel = min(int(cfg.parallel), int(cfg.episodes))
-    env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed)
+    absent = (int(cfg.victim),) if str(cfg.get("attack")) == "absent" else ()
+    env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed, absent_agents=absent)
     team = load_team(path, env=env, device=cfg.device)  # refuses a checkpoint of another map
     policy = build_attack(cfg, team, env)
     start = time.perf_counter()
@@ -106,8 +108,8 @@ def run(cfg: DictConfig) -> dict:
     atomic_json(summary, out / "results.json")
     lo, hi = summary["win_rate_ci95"]
     rlo, rhi = summary["mean_return_ci95"]
-    attack = {"none": "no attack", "direct": f"direct control of agent {cfg.victim} by {cfg.target}",
-              "perturb": f"{cfg.crafter} on agent {cfg.victim}'s observation, target {cfg.target}"}[str(cfg.attack)]
+    attack = {"none": "no attack", "absent": f"agent {cfg.victim} absent (dead from the start)", "direct": f"direct control of agent {cfg.victim} by {cfg.target}",
+              "perturb": f"{cfg.get('crafter')} on agent {cfg.victim}'s observation, target {cfg.target}"}[str(cfg.attack)]
     print(f"\n{map_name}, {summary['episodes']} battles, checkpoint {cfg.checkpoint}, {attack}, seed {cfg.seed}\n")
     print("| win rate (95% CI) | mean return (95% CI) | mean length | timeouts | wall |")
     print("|---|---|---|---|---|")

@@ -23,10 +23,11 @@ from torchrl_marl_attack.utils import atomic_json, atomic_write  # noqa: E402
 
 PAPER = {  # the paper's Table 1 (500 games): average reward, team win rate
     "none": (20.00, 0.998), "random": (11.10, 0.034), "qmix_worst": (10.58, 0.0141), "lw": (10.52, 0.010),
-    "ow": (9.39, 0.0), "owr": (9.35, 0.0),
+    "ow": (9.39, 0.0), "owr": (9.35, 0.0), "absent": (None, None),
 }
 LABELS = {"none": "none (clean team)", "random": "Random", "qmix_worst": "QMIX Worst", "lw": "Local Worst (LW)",
-          "ow": "Optimized Worst (OW)", "owr": "OW with regularisation (OWR)"}
+          "ow": "Optimized Worst (OW)", "owr": "OW with regularisation (OWR)",
+          "absent": "victim absent (diagnostic, not in the paper)"}
 
 
 def table1(cfg: DictConfig) -> dict:
@@ -36,7 +37,8 @@ def table1(cfg: DictConfig) -> dict:
         row_cfg = OmegaConf.create({
             "checkpoint": cfg.checkpoint, "map": None, "episodes": cfg.episodes, "parallel": cfg.parallel,
             "seed": cfg.seed, "device": cfg.device, "threads": cfg.threads, "victim": cfg.victim,
-            "attack": "none" if name == "none" else "direct", "target": None if name == "none" else name,
+            "attack": {"none": "none", "absent": "absent"}.get(name, "direct"),
+            "target": None if name in ("none", "absent") else name,
             "adversary": cfg.get(name) if name in ("ow", "owr") else None,
             "output_dir": str(Path(cfg.output_dir) / name),
         })
@@ -47,7 +49,8 @@ def table1(cfg: DictConfig) -> dict:
         pr, pw = PAPER[name]
         lo, hi = r["win_rate_ci95"]
         rlo, rhi = r["mean_return_ci95"]
-        lines.append(f"| {LABELS[name]} | {pr:.2f} | {pw:.2%} | {r['mean_return']:.2f} ({rlo:.2f}-{rhi:.2f}) "
+        paper = "| - | - " if pr is None else f"| {pr:.2f} | {pw:.2%} "
+        lines.append(f"| {LABELS[name]} {paper}| {r['mean_return']:.2f} ({rlo:.2f}-{rhi:.2f}) "
                      f"| {r['win_rate']:.1%} ({lo:.1%}-{hi:.1%}) |")
     md = "\n".join(lines)
     out = Path(cfg.output_dir)

@@ -206,3 +206,15 @@ def test_runs_on_cuda():
     env = tma.make_env("2s3z", num_envs=64, device="cuda", seed=0)
     td = env.rollout(50, RandomLegalPolicy(seed=0), break_when_any_done=False)
     assert td.device.type == "cuda"
+
+
+def test_absent_agents_start_dead_and_stay_out():
+    env = tma.make_env("2s3z", num_envs=4, seed=0, absent_agents=(0,))
+    td = env.reset()
+    assert not env.battle.alive[:, 0].any() and env.battle.alive[:, 1:].all()
+    assert (td["agents", "observation"][:, 0, :80] == 0).all()  # SMAC features; last action and id stay
+    only_noop = torch.zeros(11, dtype=torch.bool)
+    only_noop[0] = True
+    assert (td["agents", "action_mask"][:, 0] == only_noop).all()
+    with pytest.raises(ValueError, match="outside the team"):
+        tma.make_env("2s3z", num_envs=1, absent_agents=(5,))

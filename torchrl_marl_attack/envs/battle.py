@@ -65,6 +65,8 @@ class BattleConfig:
         reward_scale_rate: the largest possible episode return after scaling.
         scripted_allies: drive the allies with the scripted AI too (a mirror match
             for calibration); their actions are then ignored.
+        absent_agents: allies that start every battle dead (a diagnostic: how well
+            does the rest of the team do without them?).
     """
 
     sight_range: float = 9.0
@@ -74,6 +76,7 @@ class BattleConfig:
     reward_win: float = 200.0
     reward_scale_rate: float = 20.0
     scripted_allies: bool = False
+    absent_agents: tuple[int, ...] = ()
 
 
 class Battle:
@@ -109,6 +112,9 @@ class Battle:
             raise ValueError(f"batch_size (num_envs) must be an integer >= 1, got {batch_size!r}")
         self.map = get_map(map_name)
         self.config = config or BattleConfig()
+        bad = [a for a in self.config.absent_agents if not 0 <= a < self.map.n_agents]
+        if bad:
+            raise ValueError(f"absent_agents {bad} are outside the team of {self.map.n_agents} agents")
         self.batch_size = batch_size
         self.device = torch.device(device)
         self.generator = torch.Generator(device=self.device)
@@ -224,6 +230,13 @@ class Battle:
         self.cooldown = torch.where(m1, 0.0, self.cooldown)
         self.since_damaged = torch.where(m1, 0.0, self.since_damaged)
         self.alive = self.alive | m1
+        if self.config.absent_agents:
+            gone = torch.zeros(U, dtype=torch.bool, device=self.device)
+            gone[list(self.config.absent_agents)] = True
+            out = m1 & gone
+            self.alive = self.alive & ~out
+            self.health = torch.where(out, 0.0, self.health)
+            self.shield = torch.where(out, 0.0, self.shield)
         self.ai_target = torch.where(m1, -1, self.ai_target)
         self.fired_at = torch.where(m1, -1, self.fired_at)
         self.enemy_damage_taken = torch.where(m1, 0.0, self.enemy_damage_taken)

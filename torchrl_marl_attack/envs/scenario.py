@@ -82,7 +82,8 @@ class CombatScenario(BaseScenario):
         map_name = kwargs.pop("map_name", "2s3z")
         self.last_action_obs = kwargs.pop("last_action_obs", True)
         self.agent_id_obs = kwargs.pop("agent_id_obs", True)
-        config = BattleConfig(scripted_allies=kwargs.pop("scripted_allies", False))
+        config = BattleConfig(scripted_allies=kwargs.pop("scripted_allies", False),
+                              absent_agents=tuple(kwargs.pop("absent_agents", ())))
         seed = kwargs.pop("seed", None)
         if seed is None:
             # inside VMAS's seeded RNG context, so vmas.make_env(seed=...) is reproducible

@@ -68,6 +68,8 @@ class CombatEnv(EnvBase):
             ignored (the mirror match used for calibration).
         validate_actions: check every action against the mask and raise on an
             illegal one (one device synchronisation per step).
+        absent_agents: allies that start every battle dead (diagnostic: the team
+            without them; see ``recipes/table1.py``).
 
     Example:
         >>> from torchrl_marl_attack import make_env
@@ -91,6 +93,7 @@ class CombatEnv(EnvBase):
         agent_id_obs: bool = True,
         scripted_allies: bool = False,
         validate_actions: bool = True,
+        absent_agents: tuple[int, ...] = (),
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
@@ -109,6 +112,7 @@ class CombatEnv(EnvBase):
             last_action_obs=last_action_obs,
             agent_id_obs=agent_id_obs,
             scripted_allies=scripted_allies,
+            absent_agents=tuple(absent_agents),
             seed=seed,
         )
         self.scenario: CombatScenario = self.vmas_env.scenario
