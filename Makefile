@@ -21,8 +21,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-bench: $(STAMP)
+BENCH_STAMP := $(VENV)/.installed-bench
+
+$(BENCH_STAMP): $(STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e ".[dev,bench]"
+	# torchattacks declares torchvision (another torch build); its JSMA does not import it
+	$(PY) -m pip install -q --no-deps "torchattacks==3.5.1"
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
 	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/crafter_speed.py
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache .hypothesis

@@ -46,7 +46,8 @@ from typing import Callable, Sequence
 import torch
 
 __all__ = ["CraftResult", "Crafter", "FGSM", "ItFGSM", "JSMA", "DynamicJSMA", "jacobian", "pair_saliency", "best_pair",
-           "legal_argmax", "reindex"]
+           "legal_argmax", "reindex", "sequential_jacobian",
+           "has_sequential_jacobian"]
 
 QFunction = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -70,26 +71,74 @@ class CraftResult:
     iterations: torch.Tensor
 
 
-def jacobian(q_fn: QFunction, x: torch.Tensor, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def jacobian(q_fn: QFunction, x: torch.Tensor, index: torch.Tensor,
+             weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Q-values [M, n] and their Jacobian dQ/dx [M, n, D] for independent samples.
 
-    Uses ``q_fn.jacobian`` where the Q-function has one (analytic, fastest);
-    otherwise one backward pass per action over the whole batch (samples do not
-    interact), which measured faster than ``vmap``-batched backward for a GRU.
+    With ``weights`` [M, k, n], the ``k`` weighted sums of the Jacobian's rows
+    instead, ``weights @ dQ/dx`` [M, k, D]: JSMA needs only two (the target's
+    gradient and the sum of the other legal actions'), five times cheaper than the
+    11 rows of 2s3z.
+
+    Uses ``q_fn.jacobian(x, index, weights)`` where the Q-function has one (analytic,
+    fastest); otherwise one backward pass per row over the whole batch (samples do
+    not interact), which measured faster than a ``vmap``-batched backward for a GRU.
     """
     analytic = getattr(q_fn, "jacobian", None)
     if analytic is not None:
-        q, jac = analytic(x, index)
+        q, jac = analytic(x, index, weights)
         return q.detach(), jac.detach()
     with torch.enable_grad():
         x = x.detach().requires_grad_(True)
         q = q_fn(x, index)
         n = q.shape[-1]
+        cotangents = [weights[:, k] for k in range(weights.shape[1])] if weights is not None else \
+            [torch.nn.functional.one_hot(torch.full((q.shape[0],), k, device=q.device), n).to(q.dtype)
+             for k in range(n)]
         rows = []
-        for k in range(n):
-            (g,) = torch.autograd.grad(q[:, k].sum(), x, retain_graph=k < n - 1)
+        for k, c in enumerate(cotangents):
+            (g,) = torch.autograd.grad(q, x, grad_outputs=c, retain_graph=k < len(cotangents) - 1)
             rows.append(g)
     return q.detach(), torch.stack(rows, dim=1)
+
+
+def has_sequential_jacobian(net: torch.nn.Module) -> bool:
+    """Whether :func:`sequential_jacobian` handles ``net``."""
+    return (isinstance(net, torch.nn.Sequential) and len(net) > 0
+            and all(isinstance(m, (torch.nn.Linear, torch.nn.ReLU, torch.nn.Tanh)) for m in net))
+
+
+def sequential_jacobian(net: torch.nn.Sequential, x: torch.Tensor,
+                        weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Analytic ``(Q, dQ/dx)`` of an ``nn.Sequential`` of Linear / ReLU / Tanh layers.
+
+    A forward pass that keeps each layer's local derivative, then one chain of
+    batched matmuls from the output back to the input: no autograd. With
+    ``weights`` [M, k, n], returns ``weights @ dQ/dx`` [M, k, D] (see :func:`jacobian`).
+    Returns None for any other architecture.
+    """
+    if not has_sequential_jacobian(net):
+        return None
+    layers = list(net)
+    with torch.no_grad():
+        h, local = x, []  # ("w", weight [out, in]) or ("d", elementwise derivative [M, width])
+        for m in layers:
+            if isinstance(m, torch.nn.Linear):
+                h = m(h)
+                local.append(("w", m.weight))
+            elif isinstance(m, torch.nn.ReLU):
+                local.append(("d", (h > 0).to(h.dtype)))
+                h = torch.relu(h)
+            else:
+                h = torch.tanh(h)
+                local.append(("d", 1 - h * h))
+        jac = weights  # None: start from the identity
+        for kind, d in reversed(local):
+            if kind == "w":
+                jac = d.expand(x.shape[0], *d.shape) if jac is None else jac @ d
+            else:
+                jac = torch.diag_embed(d) if jac is None else jac * d[:, None, :]
+        return h, jac
 
 
 def reindex(q_fn: QFunction, rows: torch.Tensor) -> QFunction:
@@ -100,7 +149,7 @@ def reindex(q_fn: QFunction, rows: torch.Tensor) -> QFunction:
 
     analytic = getattr(q_fn, "jacobian", None)
     if analytic is not None:
-        sub.jacobian = lambda x, index: analytic(x, rows[index])
+        sub.jacobian = lambda x, index, weights=None: analytic(x, rows[index], weights)
     return sub
 
 
@@ -135,34 +184,68 @@ def pair_saliency(alpha: torch.Tensor, beta: torch.Tensor, admissible: torch.Ten
     return s, torch.sign(a)
 
 
-def _partner_scores(alpha, beta, up, down, exclusive):
+def _partner_scores(up_alpha, down_alpha, beta, diagonal, exclusive=None):
     """Row-wise best saliency: for every feature i, the best score over partners j [C, D].
 
-    The same formula as :func:`pair_saliency` restricted to admissible pairs: the
-    direction ``sign(a_i + a_j)`` must be allowed for both features (``up`` / ``down``
-    [C, D]), ``i != j``, and not both ``exclusive`` (an L0 budget with one feature
-    left). Written as one broadcast expression so that ``torch.compile`` fuses it.
+    The formula of :func:`pair_saliency` on the admissible pairs, written so that it
+    is pure float arithmetic (which ``torch.compile`` vectorises; bool masks made it
+    6x slower): ``up_alpha`` is ``alpha`` where the feature may increase and ``-inf``
+    elsewhere, ``down_alpha`` is ``-alpha`` where it may decrease and ``-inf``
+    elsewhere, ``diagonal`` [D, D] is ``-inf`` on the diagonal and 0 off it. An
+    increase of both features scores ``relu(a_i + a_j) * relu(-(b_i + b_j))`` (zero
+    unless the target gains and the others lose, as in the paper), a decrease the
+    mirror image; ``exclusive`` [C, D] (float 0/1) forbids pairs of two new features
+    when an L0 budget has one feature left.
     """
-    a = alpha[:, :, None] + alpha[:, None, :]
-    s = -(a * (beta[:, :, None] + beta[:, None, :]))
-    ok = torch.where(a > 0, up[:, :, None] & up[:, None, :], down[:, :, None] & down[:, None, :])
-    idx = torch.arange(alpha.shape[-1], device=alpha.device)
-    ok = ok & (idx[:, None] != idx[None, :]) & ~(exclusive[:, :, None] & exclusive[:, None, :])
-    return torch.where(ok & (s > 0), s, 0.0).amax(-1)
+    b = beta[:, :, None] + beta[:, None, :]
+    up = torch.relu(up_alpha[:, :, None] + up_alpha[:, None, :] + diagonal) * torch.relu(-b)
+    down = torch.relu(down_alpha[:, :, None] + down_alpha[:, None, :] + diagonal) * torch.relu(b)
+    s = torch.maximum(up, down)
+    if exclusive is not None:
+        s = s * (1 - exclusive[:, :, None] * exclusive[:, None, :])
+    return s.amax(-1)
+
+
+def _best_pair(alpha, beta, up, down, exclusive, chunk: int | None, partner_scores=_partner_scores):
+    """:func:`best_pair`'s body; ``chunk=None``: one pass over every sample."""
+    N, D = alpha.shape
+    ninf = torch.full((), -torch.inf, dtype=alpha.dtype, device=alpha.device)
+    up_alpha, down_alpha = torch.where(up, alpha, ninf), torch.where(down, -alpha, ninf)
+    diagonal = torch.zeros(D, D, dtype=alpha.dtype, device=alpha.device).fill_diagonal_(-torch.inf)
+    ex = None if exclusive is None else exclusive.to(alpha.dtype)
+    if chunk is None:
+        rows = partner_scores(up_alpha, down_alpha, beta, diagonal, ex)
+    else:
+        rows = torch.cat([partner_scores(up_alpha[k:k + chunk], down_alpha[k:k + chunk], beta[k:k + chunk],
+                                          diagonal, None if ex is None else ex[k:k + chunk])
+                          for k in range(0, N, chunk)])
+    score, i = rows.max(-1)
+    # second pass: the best partner of the best feature, one row per sample (same float formula)
+    b = beta.gather(1, i[:, None]) + beta
+    su = torch.relu(up_alpha.gather(1, i[:, None]) + up_alpha) * torch.relu(-b)
+    sd = torch.relu(down_alpha.gather(1, i[:, None]) + down_alpha) * torch.relu(b)
+    s = torch.maximum(su, sd).scatter(1, i[:, None], 0.0)
+    if ex is not None:
+        s = s * (1 - ex.gather(1, i[:, None]) * ex)
+    j = s.argmax(-1)
+    direction = torch.sign(alpha.gather(1, i[:, None]) + alpha.gather(1, j[:, None])).squeeze(1)
+    return score, i, j, direction
 
 
 _compiled_partner_scores = None
 
 
-def best_pair(alpha, beta, up, down, exclusive=None, compile: bool = False, chunk: int = 512):
+def best_pair(alpha, beta, up, down, exclusive=None, compile: bool = False, chunk: int = 32):
     """The paper's best feature pair per sample, without the full [N, D, D] map.
 
     Args:
         alpha, beta: dQ_target/dx and the sum of the other (legal) actions' gradients [N, D].
         up, down: [N, D] bool, features that may increase / decrease.
         exclusive: optional [N, D] bool; pairs of two exclusive features are not admissible.
-        compile: fuse the pair pass with ``torch.compile`` (a few seconds to compile once).
-        chunk: samples per pass in eager mode (bounds the memory to ``chunk * D * D``).
+        compile: fuse the pair pass with ``torch.compile`` (several times faster on a
+            CPU; a few seconds to compile, once per process).
+        chunk: samples per pass in eager mode (small chunks stay in cache: 32 measured
+            5x faster than 1024 at D = 96).
 
     Returns:
         ``(score, i, j, direction)`` [N] each: the best admissible saliency (0 when no
@@ -170,26 +253,17 @@ def best_pair(alpha, beta, up, down, exclusive=None, compile: bool = False, chun
         argmax over :func:`pair_saliency`'s flattened map) and ``sign(a_i + a_j)``.
     """
     global _compiled_partner_scores
-    if exclusive is None:
-        exclusive = torch.zeros_like(up)
-    fn = _partner_scores
+    if alpha.shape[0] == 0:
+        empty = alpha.new_zeros(0, dtype=torch.long)
+        return alpha.new_zeros(0), empty, empty, alpha.new_zeros(0)
+    if exclusive is not None and not exclusive.any():
+        exclusive = None
     if compile:
+        # only the pair pass is compiled: compiling the whole search measured 3x slower
         if _compiled_partner_scores is None:
             _compiled_partner_scores = torch.compile(_partner_scores, dynamic=True)
-        fn, chunk = _compiled_partner_scores, max(chunk, 4096)
-    rows = torch.cat([fn(alpha[k:k + chunk], beta[k:k + chunk], up[k:k + chunk], down[k:k + chunk],
-                         exclusive[k:k + chunk]) for k in range(0, alpha.shape[0], chunk)]) if alpha.shape[0] else \
-        alpha.new_zeros(alpha.shape)
-    score, i = rows.max(-1)
-    # second pass: the best partner of the best feature, one row per sample
-    take = lambda t: t.gather(1, i[:, None])  # noqa: E731
-    a = take(alpha) + alpha
-    s = -(a * (take(beta) + beta))
-    ok = torch.where(a > 0, take(up) & up, take(down) & down) & ~(take(exclusive) & exclusive)
-    ok.scatter_(1, i[:, None], False)
-    _, j = torch.where(ok & (s > 0), s, 0.0).max(-1)
-    direction = torch.sign(alpha.gather(1, i[:, None]) + alpha.gather(1, j[:, None])).squeeze(1)
-    return score, i, j, direction
+        return _best_pair(alpha, beta, up, down, exclusive, None, _compiled_partner_scores)
+    return _best_pair(alpha, beta, up, down, exclusive, chunk)
 
 
 class Crafter(torch.nn.Module):
@@ -404,12 +478,21 @@ class JSMA(Crafter):
         iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
         success = torch.zeros(N, dtype=torch.bool, device=x0.device)
         active = torch.arange(N, device=x0.device)
+        if action_mask is not None:
+            n = action_mask.shape[-1]
+        elif N:
+            with torch.no_grad():
+                n = q_fn(x0[:1], active[:1]).shape[-1]
         for _ in range(self.max_iter + 1):
             if active.numel() == 0:
                 break
             xa, x0a, ta = x[active], x0[active], target[active]
             legal = None if action_mask is None else action_mask[active]
-            q, jac = jacobian(q_fn, xa, active)  # [M, n], [M, n, D]
+            # only two rows of the Jacobian matter: the target's and the sum of the other legal actions'
+            M = ta.shape[0]
+            onehot = torch.zeros(M, n, dtype=x0.dtype, device=x0.device).scatter_(1, ta[:, None], 1.0)
+            others = (torch.ones_like(onehot) if legal is None else legal.to(x0.dtype)) - onehot
+            q, grads = jacobian(q_fn, xa, active, torch.stack([onehot, others], dim=1))  # [M, n], [M, 2, D]
             won = legal_argmax(q, legal) == ta
             success[active] = won
             keep = ~won & (iterations[active] < self.max_iter)
@@ -417,12 +500,8 @@ class JSMA(Crafter):
                 keep &= (xa - x0a).abs().sum(-1) + 2 * theta <= self.max_l1 + 1e-5
             if not keep.any():
                 break
-            active, xa, x0a, ta, jac = active[keep], xa[keep], x0a[keep], ta[keep], jac[keep]
-            others = torch.ones(ta.shape[0], jac.shape[1], dtype=jac.dtype, device=jac.device) \
-                if legal is None else legal[keep].to(jac.dtype)
-            others = others.scatter(1, ta[:, None], 0.0)
-            alpha = jac.gather(1, ta[:, None, None].expand(-1, 1, D)).squeeze(1)
-            beta = torch.bmm(others[:, None, :], jac).squeeze(1)  # the legal other actions
+            active, xa, x0a, ta, grads = active[keep], xa[keep], x0a[keep], ta[keep], grads[keep]
+            alpha, beta = grads[:, 0], grads[:, 1]
             up, down, exclusive = self._movable(xa, x0a)
             score, i, j, direction = best_pair(alpha, beta, up, down, exclusive, compile=self.compile)
             movable = score > 0

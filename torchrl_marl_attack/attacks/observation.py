@@ -43,17 +43,27 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
-from torchrl_marl_attack.attacks.crafters import Crafter, reindex
+from torchrl_marl_attack.attacks.crafters import Crafter, has_sequential_jacobian, reindex, sequential_jacobian
 from torchrl_marl_attack.attacks.targets import TARGET_KEY, TargetPolicy, _check_victim
 
 __all__ = ["ObservationAttack", "AttackOutcome", "make_observation_attack_policy", "stateless_q"]
 
 
 def stateless_q(network: torch.nn.Module) -> Callable:
-    """``victim_q`` for a stateless network mapping observations [M, D] to Q-values [M, n]."""
+    """``victim_q`` for a stateless network mapping observations [M, D] to Q-values [M, n].
+
+    An ``nn.Sequential`` of Linear / ReLU / Tanh layers gets an analytic Jacobian
+    (:func:`~torchrl_marl_attack.attacks.crafters.sequential_jacobian`).
+    """
+
+    def q_fn(x, index):
+        return network(x)
+
+    if has_sequential_jacobian(network):
+        q_fn.jacobian = lambda x, index, weights=None: sequential_jacobian(network, x, weights)
 
     def victim_q(tensordict):
-        return lambda x, index: network(x)
+        return q_fn
 
     return victim_q
 

@@ -135,19 +135,20 @@ class AgentQNetwork(TensorDictModuleBase):
                 z = self.rnn(z)
             return self.fc2(z)
 
-        def q_and_jacobian(x: torch.Tensor, index: torch.Tensor):
-            # analytic dQ/dx of one step (fc1 -> ReLU -> GRU cell -> fc2), batched matmuls
-            # only: ~3x faster than 11 backward passes (benchmarks/crafter_speed.py)
+        def q_and_jacobian(x: torch.Tensor, index: torch.Tensor, weights: torch.Tensor | None = None):
+            # analytic dQ/dx of one step (fc1 -> ReLU -> GRU cell -> fc2), batched matmuls only;
+            # with weights [M, k, n], weights @ dQ/dx (see attacks.crafters.jacobian)
             with torch.no_grad():
                 pre = self.fc1(x)
                 z = torch.relu(pre)
                 gate = (pre > 0).to(x.dtype)[:, None, :]  # [M, 1, H]
-                w2 = self.fc2.weight  # [n, H]
+                w2 = self.fc2.weight if weights is None else weights @ self.fc2.weight  # [n or M x k, H]
+                w2 = w2 if w2.dim() == 3 else w2[None]
                 if not self.recurrent:
                     lin1 = self.rnn[0]
                     pre2 = lin1(z)
                     out = torch.relu(pre2)
-                    dz = (w2[None] * (pre2 > 0).to(x.dtype)[:, None, :]) @ lin1.weight  # [M, n, H]
+                    dz = (w2 * (pre2 > 0).to(x.dtype)[:, None, :]) @ lin1.weight  # [M, k, H]
                 else:
                     h = hidden[index]
                     H = self.hidden_size
@@ -161,9 +162,9 @@ class AgentQNetwork(TensorDictModuleBase):
                     c_n = (1 - u) * (1 - n * n)  # dh'/d(input of n)
                     # d h'/dz = diag(c_n) W_in + diag(c_n hn r(1-r)) W_ir + diag((h - n) u(1-u)) W_iz
                     coeff = torch.cat([c_n * hn * r * (1 - r), (h - n) * u * (1 - u), c_n], dim=-1)  # [M, 3H]
-                    dz = (w2.repeat(1, 3)[None] * coeff[:, None, :]) @ self.rnn.weight_ih_l0  # [M, n, H]
+                    dz = (w2.repeat(1, 1, 3) * coeff[:, None, :]) @ self.rnn.weight_ih_l0  # [M, k, H]
                 q = self.fc2(out)
-                return q, (dz * gate) @ self.fc1.weight  # [M, n, obs]
+                return q, (dz * gate) @ self.fc1.weight  # [M, k, obs]
 
         q_fn.jacobian = q_and_jacobian
         return q_fn
