@@ -48,6 +48,7 @@ from torchrl_marl_attack.utils import atomic_json
 
 
 ATTACKS = ("none", "absent", "direct", "perturb")
+L1_HIST_MAX, L1_HIST_BIN = 70.0, 0.5  # results.json's histogram of the L1 perturbation per attacked step
 
 
 def build_attack(cfg: DictConfig, team, env):
@@ -98,6 +99,12 @@ def run(cfg: DictConfig) -> dict:
     start = time.perf_counter()
     result = evaluate(team_env(env, team.qnet), policy, episodes=cfg.episodes, progress=True)
     summary = result.summary()
+    if result.attack:  # the distribution of the perturbation per attacked step, for figures
+        l1 = result.attack["l1"].double()
+        edges = torch.arange(0, L1_HIST_MAX + L1_HIST_BIN / 2, L1_HIST_BIN, dtype=torch.float64)
+        counts = torch.histc(l1[l1 < L1_HIST_MAX], bins=len(edges) - 1, min=0, max=L1_HIST_MAX)
+        summary["l1_histogram"] = {"edges": edges.tolist(), "counts": counts.long().tolist(),
+                                   "above": int((l1 >= L1_HIST_MAX).sum())}
     summary.update(checkpoint=str(cfg.checkpoint), map=map_name, seed=int(cfg.seed), device=str(cfg.device),
                    attack=str(cfg.get("attack", "none")), target=cfg.get("target"), victim=int(cfg.get("victim", 0)),
                    crafter=cfg.get("crafter") if str(cfg.get("attack")) == "perturb" else None,

@@ -1,0 +1,16 @@
+# A one-minute look at recipes/paper.py: the same grid, few battles per cell, a short sweep.
+# python recipes/paper.py --config-name paper_quick
+defaults:
+  - paper
+  - _self_
+
+episodes:
+  table1: 100
+  table2: 20
+  sweep: 20
+  continuous: 20
+thetas: [0.1, 0.9]
+epsilons: [0.1, 0.5]
+sweep_targets: [lw]
+gif: false
+output_dir: outputs/paper_quick

@@ -1,0 +1,505 @@
+"""The paper end to end: the two-step attack on 2s3z, every table and figure, one command.
+
+    python recipes/paper.py                               # shipped team and adversaries (README's main command)
+    python recipes/paper.py --config-name paper_quick     # a one-minute look
+    python recipes/paper.py episodes.table2=500 seed=1    # Hydra overrides
+    python recipes/paper.py retrain=true                  # train the team, OW and OWR first (hours on a CPU)
+
+The grid (each cell one vectorised evaluation through ``recipes/evaluate.py``):
+
+* Table 1: direct control of the victim by none / Random / QMIX Worst / LW / OW / OWR,
+  and the victim absent (a diagnostic the paper does not have);
+* Table 2: team win rate under JSMA with fixed thetas and d-JSMA, each with LW, OW, OWR;
+* Table 3: total reward reduction against mean L1 perturbation (from the cells above and
+  the best it-FGSM+LW of the sweep);
+* the FGSM / it-FGSM sweep over epsilon; d-JSMA+OWR on the continuous features only.
+
+Outputs in ``output_dir``: ``REPORT.md`` (tables beside the paper's numbers, 95%
+intervals, figures, commands, versions, wall time), ``results.json``, the figures
+(PNG, GIF) and ``cells/<cell>/results.json``. Every file is written atomically; an
+interrupted run resumes: finished cells (same settings) are kept and skipped.
+Every setting is checked before the first battle.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from evaluate import ATTACKS, run as evaluate_cell  # noqa: E402
+from table1 import LABELS as T1_LABELS, PAPER as T1_PAPER  # noqa: E402
+
+import torchrl_marl_attack as tma  # noqa: E402
+from torchrl_marl_attack.attacks import CRAFTERS, TARGET_POLICIES, make_crafter  # noqa: E402
+from torchrl_marl_attack.envs.maps import get_map  # noqa: E402
+from torchrl_marl_attack.pretrained import (  # noqa: E402
+    PRETRAINED_ADVERSARIES,
+    load_adversary,
+    load_team,
+    read_metadata,
+    resolve_team_path,
+)
+from torchrl_marl_attack.utils import atomic_json, atomic_write  # noqa: E402
+
+# The paper's numbers (2s3z, SMAC): Table 2 team win rates, Table 3 (reward reduction, mean L1).
+PAPER_T2 = {"jsma 0.1": {"lw": 0.02, "ow": 0.83, "owr": 0.81}, "jsma 0.5": {"lw": 0.0, "ow": 0.01, "owr": 0.01},
+            "jsma 0.9": {"lw": 0.0, "ow": 0.0, "owr": 0.0}, "djsma": {"lw": 0.0, "ow": 0.0, "owr": 0.0}}
+PAPER_T3 = {"djsma+owr": (10.62, 8.33), "djsma+ow": (10.54, 9.01), "jsma0.9+lw": (9.78, 6.34),
+            "jsma0.9+ow": (10.42, 9.62), "jsma0.9+owr": (10.43, 9.80), "itfgsm+lw": (8.36, 20.37)}
+PAPER_CLEAN_REWARD = 20.0
+
+
+@dataclass
+class Cell:
+    """One evaluation of the grid."""
+
+    key: str  # also its folder under cells/
+    attack: str  # none | absent | direct | perturb
+    episodes: int
+    target: str | None = None
+    crafter: str | None = None
+    options: dict = field(default_factory=dict)
+
+
+def grid(cfg: DictConfig) -> list[Cell]:
+    """Every cell the report needs, in the order they run (cheap ones first)."""
+    e = cfg.episodes
+    cells = [Cell("t1/none", "none", e.table1), Cell("t1/absent", "absent", e.table1)]
+    cells += [Cell(f"t1/{t}", "direct", e.table1, target=t) for t in ("random", "qmix_worst", "lw", "ow", "owr")]
+    jsma = dict(max_iter=int(cfg.max_iter), compile=bool(cfg.compile))
+    for target in cfg.targets:
+        for theta in cfg.thetas:
+            cells.append(Cell(f"t2/jsma{float(theta)}+{target}", "perturb", e.table2, target, "jsma",
+                              dict(jsma, theta=float(theta))))
+        cells.append(Cell(f"t2/djsma+{target}", "perturb", e.table2, target, "djsma",
+                          dict(jsma, thetas=[float(t) for t in cfg.djsma_thetas])))
+    cells.append(Cell("continuous/djsma+owr", "perturb", e.continuous, "owr", "djsma",
+                      dict(jsma, thetas=[float(t) for t in cfg.djsma_thetas], continuous_only=True)))
+    for eps in cfg.epsilons:
+        cells.append(Cell(f"sweep/fgsm{float(eps)}", "perturb", e.sweep, "lw", "fgsm", dict(epsilon=float(eps))))
+        for target in cfg.sweep_targets:
+            cells.append(Cell(f"sweep/itfgsm{float(eps)}+{target}", "perturb", e.sweep, target, "itfgsm",
+                              dict(epsilon=float(eps), step_size=float(cfg.itfgsm_step))))
+    return cells
+
+
+def validate(cfg: DictConfig, cells: list[Cell], team_path: str, adversaries: dict) -> None:
+    """Every check that can fail, before any battle starts (clear errors, nothing written)."""
+    meta = read_metadata(team_path)
+    spec = get_map(meta["map"])
+    if isinstance(cfg.victim, bool) or not 0 <= int(cfg.victim) < spec.n_agents:
+        raise ValueError(f"victim {cfg.victim} is outside the team of {spec.n_agents} agents of map "
+                         f"{spec.name!r} (valid: 0..{spec.n_agents - 1})")
+    if not cfg.thetas and not cfg.djsma_thetas:
+        raise ValueError("thetas and djsma_thetas are both empty: Table 2 needs at least one")
+    env = tma.make_env(spec.name, num_envs=1)
+    load_team(team_path, env=env)  # refuses a team of another map
+    for name, path in adversaries.items():
+        adversary = load_adversary(path, env=env)  # refuses an adversary of another map
+        if adversary.victim != int(cfg.victim):
+            raise ValueError(f"the {name} adversary {path} was trained for victim {adversary.victim}, "
+                             f"not victim {cfg.victim}; pass {name}=<path> or victim={adversary.victim}")
+    for cell in cells:
+        if cell.attack not in ATTACKS:
+            raise ValueError(f"cell {cell.key}: unknown attack {cell.attack!r}; choose one of {list(ATTACKS)}")
+        if cell.target is not None and cell.target not in TARGET_POLICIES:
+            raise ValueError(f"cell {cell.key}: unknown target policy {cell.target!r}; "
+                             f"choose one of {list(TARGET_POLICIES)}")
+        if cell.crafter is not None:
+            if cell.crafter not in CRAFTERS:
+                raise ValueError(f"cell {cell.key}: unknown crafter {cell.crafter!r}; choose one of {list(CRAFTERS)}")
+            make_crafter(cell.crafter, layout=env.layout, **cell.options)  # theta <= 0, epsilon < 0, ...
+        if int(cell.episodes) < 1:
+            raise ValueError(f"cell {cell.key}: episodes must be >= 1, got {cell.episodes}")
+
+
+def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
+    """Train the team, then OW and OWR against it, with the recipes' own configs."""
+    import train_adversary
+    import train_team
+
+    config_dir = Path(__file__).resolve().parent / "config"
+    team_cfg = OmegaConf.load(config_dir / "train_team.yaml")
+    team_cfg.pop("hydra")
+    team_cfg.seed, team_cfg.device, team_cfg.output_dir = int(cfg.seed), cfg.device, str(out / "train" / "team")
+    print("== retrain: the QMIX team")
+    train_team.train(team_cfg)
+    team_path = str(out / "train" / "team" / "best.safetensors")
+    adversaries = {}
+    for name, lam in (("ow", 0.0), ("owr", 0.05)):
+        adv_cfg = OmegaConf.load(config_dir / "train_adversary.yaml")
+        adv_cfg.pop("hydra")
+        adv_cfg.team, adv_cfg.lambda_, adv_cfg.victim = team_path, lam, int(cfg.victim)
+        adv_cfg.seed, adv_cfg.device, adv_cfg.output_dir = int(cfg.seed), cfg.device, str(out / "train" / name)
+        print(f"== retrain: the {name.upper()} adversary")
+        train_adversary.train(adv_cfg)
+        adversaries[name] = str(out / "train" / name / "best.safetensors")
+    return team_path, adversaries
+
+
+def signature(cfg: DictConfig, cell: Cell, team_path: str, adversaries: dict) -> dict:
+    """What a finished cell's results depend on; a cell is reused only if this is unchanged."""
+    return {"cell": asdict(cell), "team": team_path, "adversary": adversaries.get(cell.target),
+            "victim": int(cfg.victim), "seed": int(cfg.seed), "device": str(cfg.device)}
+
+
+def run_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries: dict) -> tuple[dict, bool]:
+    """The cell's summary (and whether it was computed now): reused when finished with the same settings."""
+    folder = out / "cells" / cell.key
+    sig = signature(cfg, cell, team_path, adversaries)
+    done, results = folder / "cell.json", folder / "results.json"
+    if done.exists() and results.exists() and json.loads(done.read_text()) == sig:
+        return json.loads(results.read_text()), False
+    options = {"continuous_only": False, "theta": 0.5, "thetas": [0.1, 0.3, 0.5, 0.7, 0.9], "epsilon": 0.5,
+               "step_size": 0.05, "max_iter": None, "max_l0": None, "max_l1": None, "max_linf": None,
+               "compile": False}
+    options.update(cell.options)
+    cell_cfg = OmegaConf.create({
+        "checkpoint": team_path, "map": None, "episodes": int(cell.episodes), "parallel": int(cell.episodes),
+        "seed": int(cfg.seed), "device": cfg.device, "threads": int(cfg.threads), "victim": int(cfg.victim),
+        "attack": cell.attack, "target": cell.target, "adversary": adversaries.get(cell.target),
+        "crafter": cell.crafter, "crafter_options": options, "output_dir": str(folder),
+    })
+    summary = evaluate_cell(cell_cfg)
+    atomic_json(sig, done)  # after results.json: a kill in between reruns the cell
+    return summary, True
+
+
+# ----------------------------------------------------------------------------- figures
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight"))
+    _plt().close(fig)
+
+
+def figure_jsma_theta(cfg, res, path):
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for target in cfg.targets:
+        thetas = [float(t) for t in cfg.thetas]
+        cells = [res[f"t2/jsma{t}+{target}"] for t in thetas]
+        dj = res[f"t2/djsma+{target}"]
+        for ax, key in zip(axes, ("target_success_rate", "mean_return")):
+            line, = ax.plot(thetas, [c[key] for c in cells], "o-", label=f"JSMA+{target.upper()}")
+            ax.axhline(dj[key], ls="--", color=line.get_color(), label=f"d-JSMA+{target.upper()}")
+    axes[0].set(xlabel="theta", ylabel="target-action success rate", title="JSMA: target-action success")
+    axes[1].set(xlabel="theta", ylabel="mean team reward", title="JSMA: team reward")
+    axes[1].legend(fontsize=7)
+    _save(fig, path)
+
+
+def figure_fgsm_epsilon(cfg, res, path):
+    plt = _plt()
+    eps = [float(e) for e in cfg.epsilons]
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.4))
+    series = {"FGSM": [res[f"sweep/fgsm{e}"] for e in eps]}
+    for target in cfg.sweep_targets:
+        series[f"it-FGSM+{target.upper()}"] = [res[f"sweep/itfgsm{e}+{target}"] for e in eps]
+    for ax, (key, label) in zip(axes, (("win_rate", "team win rate"), ("misclassification_rate", "misclassification"),
+                                       ("mean_return", "total team reward"),
+                                       ("target_success_rate", "target-action success"))):
+        for name, cells in series.items():
+            ax.plot(eps, [c[key] for c in cells], "o-", label=name)
+        ax.set(xlabel="epsilon", title=label)
+    axes[0].legend(fontsize=7)
+    _save(fig, path)
+
+
+def figure_l1(res, keys, path):
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    for key in keys:
+        h = res[key].get("l1_histogram")
+        if not h:
+            continue
+        edges, counts = torch.tensor(h["edges"]), torch.tensor(h["counts"], dtype=torch.float64)
+        total = counts.sum() + h["above"]
+        centres = (edges[1:] + edges[:-1]) / 2
+        density = counts / total / (edges[1] - edges[0])
+        for ax, hi in zip(axes, (20, 70)):
+            keep = centres <= hi
+            ax.plot(centres[keep], density[keep], label=key.split("/", 1)[1])
+    for ax, hi in zip(axes, (20, 70)):
+        ax.set(xlabel="L1 perturbation per attacked step", ylabel="density", title=f"0 to {hi}", xlim=(0, hi))
+    axes[1].legend(fontsize=7)
+    _save(fig, path)
+
+
+def figure_gradient_heatmap(team, env, victim, path, steps=8):
+    """dQ/dx of the victim (features by actions) at one step of a real clean battle."""
+    from torchrl_marl_attack.attacks.crafters import jacobian
+    from torchrl_marl_attack.modules import make_team_policy, team_env
+    from torchrl.envs.utils import step_mdp
+
+    tenv = team_env(env, team.qnet)
+    policy = make_team_policy(team.qnet)
+    td = tenv.reset()
+    with torch.no_grad():
+        for _ in range(steps):
+            td = step_mdp(tenv.step(policy(td)))
+    q_fn = team.qnet.agent_q_function(td, victim)
+    _, jac = jacobian(q_fn, td["agents", "observation"][:1, victim], torch.zeros(1, dtype=torch.long))
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 9))
+    lim = jac[0].abs().max().item()
+    im = ax.imshow(jac[0].T.numpy(), aspect="auto", cmap="RdBu_r", vmin=-lim, vmax=lim)
+    names = env.layout.names
+    ticks = [i for i, n in enumerate(names) if i == 0 or n.split("/")[0] != names[i - 1].split("/")[0]]
+    ax.set_yticks(ticks, [names[i].split("/")[0] for i in ticks], fontsize=7)
+    ax.set(xlabel="action", ylabel="observation feature", title=f"dQ/dx of the victim (agent {victim}), step {steps}")
+    fig.colorbar(im, ax=ax, fraction=0.05)
+    _save(fig, path)
+
+
+def battle_gif(team, env_name, victim, policy, path, seed):
+    from torchrl_marl_attack.envs import BattleRecorder
+    from torchrl_marl_attack.modules import team_env
+    from torchrl.envs.utils import step_mdp
+
+    env = tma.make_env(env_name, num_envs=1, seed=seed)
+    tenv = team_env(env, team.qnet)
+    recorder = BattleRecorder(env.battle, victim=victim)
+    td = tenv.reset()
+    recorder.capture()
+    with torch.no_grad():
+        while True:
+            td = tenv.step(policy(td))
+            recorder.capture()
+            if td["next", "done"].any():
+                break
+            td = step_mdp(td)
+    recorder.save_gif(path, fps=6)
+    return bool(td["next", "battle_won"].any())
+
+
+# ----------------------------------------------------------------------------- report
+def _pct(x):
+    return f"{100 * x:.1f}%"
+
+
+def _ci(r, key, pct=True):
+    lo, hi = r[f"{key}_ci95"]
+    f = _pct if pct else (lambda v: f"{v:.2f}")
+    return f"{f(r[key])} ({f(lo)}-{f(hi)})"
+
+
+def report(cfg, res, meta, out) -> tuple[str, dict]:
+    clean = res["t1/none"]["mean_return"]
+    lines = [f"# Two-step attack on one agent of a QMIX 2s3z team: our reproduction", "",
+             f"Command: `{meta['command']}` - seed {cfg.seed}, victim agent {cfg.victim}, device {cfg.device}, "
+             f"{cfg.threads} threads; wall time {meta['wall_s'] / 60:.1f} min "
+             f"({meta['cells_run']} cells run now, {meta['cells_reused']} reused from an earlier run).", "",
+             f"Team: `{meta['team']}`; OW: `{meta['adversaries'].get('ow')}`; OWR: `{meta['adversaries'].get('owr')}`.",
+             f"Versions: {meta['versions']}.", "",
+             "All rates are per battle (win) or per attacked step (target-action success, misclassification, L1); "
+             "intervals are 95% (Wilson for rates, normal for means). The paper's numbers come from SMAC on "
+             "StarCraft II; ours from this project's vectorised 2s3z battle.", ""]
+    derived = {}
+    # Table 1
+    lines += ["## Table 1: direct control of the victim by each target policy", "",
+              f"{cfg.episodes.table1} battles per row.", "",
+              "| policy | paper reward | paper win | our reward (95% CI) | our win (95% CI) |", "|---|---|---|---|---|"]
+    for name in ("none", "random", "qmix_worst", "lw", "ow", "owr", "absent"):
+        r = res[f"t1/{name}"]
+        pr, pw = T1_PAPER[name]
+        paper = "| - | - " if pr is None else f"| {pr:.2f} | {_pct(pw)} "
+        lines.append(f"| {T1_LABELS[name]} {paper}| {_ci(r, 'mean_return', False)} | {_ci(r, 'win_rate')} |")
+    # Table 2
+    lines += ["", "## Table 2: team win rate under JSMA (fixed theta) and d-JSMA", "",
+              f"{cfg.episodes.table2} battles per cell; ours (paper).", "",
+              "| method | theta | " + " | ".join(t.upper() for t in cfg.targets) + " |",
+              "|---|---|" + "---|" * len(cfg.targets)]
+    rows = [(f"jsma{float(t)}", "JSMA", f"{float(t)}", f"jsma {float(t)}") for t in cfg.thetas]
+    rows.append(("djsma", "d-JSMA", "dynamic", "djsma"))
+    for key, label, theta, paper_key in rows:
+        cells = []
+        for t in cfg.targets:
+            r = res[f"t2/{key}+{t}"]
+            p = PAPER_T2.get(paper_key, {}).get(t)
+            cells.append(f"{_pct(r['win_rate'])} ({'-' if p is None else _pct(p)})")
+        lines.append(f"| {label} | {theta} | " + " | ".join(cells) + " |")
+    lines += ["", "Target-action success, misclassification and L1 of the same cells:", "",
+              "| cell | target-action success | misclassification | mean L1 | mean L0 | mean reward |",
+              "|---|---|---|---|---|---|"]
+    for key, _, _, _ in rows:
+        for t in cfg.targets:
+            r = res[f"t2/{key}+{t}"]
+            lines.append(f"| {key}+{t} | {_ci(r, 'target_success_rate')} | {_pct(r['misclassification_rate'])} "
+                         f"| {r['mean_l1']:.2f} | {r['mean_l0']:.1f} | {r['mean_return']:.2f} |")
+    # Table 3
+    sweep_lw = [k for k in res if k.startswith("sweep/itfgsm") and k.endswith("+lw")]
+    best_itfgsm = min(sweep_lw, key=lambda k: res[k]["mean_return"]) if sweep_lw else None
+    t3 = {"djsma+owr": "t2/djsma+owr", "djsma+ow": "t2/djsma+ow", "jsma0.9+lw": "t2/jsma0.9+lw",
+          "jsma0.9+ow": "t2/jsma0.9+ow", "jsma0.9+owr": "t2/jsma0.9+owr", "itfgsm+lw": best_itfgsm}
+    lines += ["", "## Table 3: total reward reduction against mean L1 perturbation", "",
+              f"Reduction = clean team reward ({clean:.2f}; paper {PAPER_CLEAN_REWARD:.2f}) minus the attacked one. "
+              f"it-FGSM+LW: the epsilon of the sweep with the lowest reward"
+              f"{'' if best_itfgsm is None else ' (' + best_itfgsm.split('/')[1] + ')'}.", "",
+              "| method | paper reduction | paper mean L1 | our reduction | our mean L1 (95% CI) |", "|---|---|---|---|---|"]
+    for name, key in t3.items():
+        if key is None or key not in res:
+            continue
+        r = res[key]
+        pr, pl = PAPER_T3[name]
+        derived[name] = {"reward_reduction": clean - r["mean_return"], "mean_l1": r["mean_l1"], "cell": key}
+        lines.append(f"| {name} | {pr:.2f} | {pl:.2f} | {clean - r['mean_return']:.2f} | {_ci(r, 'mean_l1', False)} |")
+    direct_owr = clean - res["t1/owr"]["mean_return"]
+    lines.append(f"| (direct control by OWR) | 10.65 | - | {direct_owr:.2f} | - |")
+    # sweep
+    lines += ["", "## FGSM and it-FGSM against epsilon", "", f"{cfg.episodes.sweep} battles per cell.", "",
+              "| method | epsilon | win | misclassification | reward | target-action success | mean L1 |",
+              "|---|---|---|---|---|---|---|"]
+    for eps in cfg.epsilons:
+        for name, key in [("FGSM", f"sweep/fgsm{float(eps)}")] + [
+                (f"it-FGSM+{t.upper()}", f"sweep/itfgsm{float(eps)}+{t}") for t in cfg.sweep_targets]:
+            r = res[key]
+            lines.append(f"| {name} | {float(eps)} | {_pct(r['win_rate'])} | {_pct(r['misclassification_rate'])} "
+                         f"| {r['mean_return']:.2f} | {_pct(r['target_success_rate'])} | {r['mean_l1']:.2f} |")
+    # continuous
+    c, a = res["continuous/djsma+owr"], res["t2/djsma+owr"]
+    lines += ["", "## d-JSMA+OWR on the continuous features only", "",
+              "| features | win | reward | target-action success | mean L1 |", "|---|---|---|---|---|",
+              f"| all 96 | {_ci(a, 'win_rate')} | {a['mean_return']:.2f} | {_pct(a['target_success_rate'])} "
+              f"| {a['mean_l1']:.2f} |",
+              f"| continuous only | {_ci(c, 'win_rate')} | {c['mean_return']:.2f} | {_pct(c['target_success_rate'])} "
+              f"| {c['mean_l1']:.2f} |"]
+    # figures
+    lines += ["", "## Figures", "", "![JSMA against theta](jsma_theta.png)", "",
+              "![FGSM family against epsilon](fgsm_epsilon.png)", "", "![L1 distribution](l1_distribution.png)", "",
+              "![dQ/dx of the victim](gradient_heatmap.png)", ""]
+    if cfg.gif:
+        lines += [f"Battles with the victim marked: clean ({meta.get('gif_clean', '?')}) and under d-JSMA+OWR "
+                  f"({meta.get('gif_attacked', '?')}):", "", "![clean](battle_clean.gif) ![d-JSMA+OWR](battle_djsma_owr.gif)", ""]
+    # goals of the issue, measured
+    djo = res["t2/djsma+owr"]
+    jsma_best = min((res[f"t2/jsma{float(t)}+owr"] for t in cfg.thetas), key=lambda r: r["mean_return"], default=None)
+    checks = [
+        ("clean team >= 95% win", res["t1/none"]["win_rate"] >= 0.95, _pct(res["t1/none"]["win_rate"])),
+        ("OWR direct control <= 1% win", res["t1/owr"]["win_rate"] <= 0.01, _pct(res["t1/owr"]["win_rate"])),
+        ("d-JSMA+OWR <= 1% win", djo["win_rate"] <= 0.01, _pct(djo["win_rate"])),
+        ("d-JSMA+OWR mean L1 <= 8.33", djo["mean_l1"] <= 8.33, f"{djo['mean_l1']:.2f}"),
+        ("d-JSMA+OWR reward reduction within 5% of direct OWR",
+         abs((clean - djo["mean_return"]) - direct_owr) <= 0.05 * direct_owr,
+         f"{clean - djo['mean_return']:.2f} vs {direct_owr:.2f}"),
+    ]
+    if jsma_best is not None:
+        checks.append(("d-JSMA+OWR at least as strong as the best fixed-theta JSMA+OWR",
+                       djo["mean_return"] <= jsma_best["mean_return"],
+                       f"reward {djo['mean_return']:.2f} (L1 {djo['mean_l1']:.2f}) vs {jsma_best['mean_return']:.2f} "
+                       f"(L1 {jsma_best['mean_l1']:.2f})"))
+    fgsm_best = min((res[f"sweep/fgsm{float(e)}"] for e in cfg.epsilons), key=lambda r: r["mean_return"])
+    checks.append(("untargeted FGSM weaker than the Random target (direct)",
+                   fgsm_best["mean_return"] > res["t1/random"]["mean_return"],
+                   f"best FGSM reward {fgsm_best['mean_return']:.2f} vs Random {res['t1/random']['mean_return']:.2f}"))
+    lines += ["## The paper's shape, checked", "", "| claim | holds | measured |", "|---|---|---|"]
+    lines += [f"| {c} | {'yes' if ok else 'no'} | {m} |" for c, ok, m in checks]
+    derived["checks"] = [{"claim": c, "holds": bool(ok), "measured": m} for c, ok, m in checks]
+    lines += ["", "Where a claim does not hold, the README's \"Differences from the paper\" section says why.", ""]
+    return "\n".join(lines), derived
+
+
+def paper(cfg: DictConfig) -> dict:
+    start = time.perf_counter()
+    torch.set_num_threads(int(cfg.threads))
+    out = Path(cfg.output_dir)
+    cells = grid(cfg)
+    if cfg.retrain:
+        team_path, adversaries = retrain(cfg, out)
+    else:
+        team_path = resolve_team_path(cfg.team)
+        map_name = read_metadata(team_path)["map"]
+        adversaries = {}
+        for name in ("ow", "owr"):
+            if cfg.get(name):
+                adversaries[name] = str(cfg[name])
+            else:
+                key = f"{name}_{map_name}"
+                if key not in PRETRAINED_ADVERSARIES:
+                    raise ValueError(f"no shipped {name} adversary for map {map_name!r}; pass {name}=<path>")
+                from importlib import resources
+
+                adversaries[name] = str(resources.files("torchrl_marl_attack") / "checkpoints"
+                                        / PRETRAINED_ADVERSARIES[key])
+    validate(cfg, cells, team_path, adversaries)
+    res, ran, reused, times = {}, 0, 0, []
+    for k, cell in enumerate(cells, 1):
+        t0 = time.perf_counter()
+        summary, fresh = run_cell(cfg, cell, out, team_path, adversaries)
+        res[cell.key] = summary
+        ran, reused = ran + fresh, reused + (not fresh)
+        if fresh:
+            times.append((time.perf_counter() - t0) / max(1, cell.episodes))
+        left = sum(c.episodes for c in cells[k:]) * (sum(times) / len(times) if times else 0.0)
+        print(f"[{k}/{len(cells)}] {cell.key}: {'done' if fresh else 'reused'} ({cell.episodes} battles, "
+              f"win {summary['win_rate']:.1%}, reward {summary['mean_return']:.2f}); "
+              f"elapsed {(time.perf_counter() - start) / 60:.1f} min, about {left / 60:.1f} min left", flush=True)
+    # figures
+    map_name = read_metadata(team_path)["map"]
+    env = tma.make_env(map_name, num_envs=4, seed=int(cfg.seed))
+    team = load_team(team_path, env=env)
+    figure_jsma_theta(cfg, res, out / "jsma_theta.png")
+    figure_fgsm_epsilon(cfg, res, out / "fgsm_epsilon.png")
+    figure_l1(res, [f"t2/djsma+{t}" for t in cfg.targets] + [f"t2/jsma0.9+{t}" for t in cfg.targets if
+                                                            f"t2/jsma0.9+{t}" in res], out / "l1_distribution.png")
+    figure_gradient_heatmap(team, env, int(cfg.victim), out / "gradient_heatmap.png")
+    meta = {"command": " ".join(["python recipes/paper.py"] + sys.argv[1:]), "team": team_path,
+            "adversaries": adversaries, "cells_run": ran, "cells_reused": reused,
+            "versions": versions(), "platform": platform.platform()}
+    if cfg.gif:
+        from evaluate import build_attack
+
+        gif_cfg = OmegaConf.create({"attack": "perturb", "target": "owr", "adversary": adversaries["owr"],
+                                    "crafter": "djsma", "victim": int(cfg.victim), "seed": int(cfg.seed),
+                                    "device": cfg.device, "crafter_options": {
+                                        "thetas": [float(t) for t in cfg.djsma_thetas], "max_iter": int(cfg.max_iter),
+                                        "compile": bool(cfg.compile)}})
+        gif_env = tma.make_env(map_name, num_envs=1)
+        clean_policy = build_attack(OmegaConf.create({"attack": "none"}), team, gif_env)
+        won = battle_gif(team, map_name, int(cfg.victim), clean_policy, out / "battle_clean.gif", int(cfg.seed))
+        meta["gif_clean"] = "won" if won else "lost"
+        won = battle_gif(team, map_name, int(cfg.victim), build_attack(gif_cfg, team, gif_env),
+                         out / "battle_djsma_owr.gif", int(cfg.seed))
+        meta["gif_attacked"] = "won" if won else "lost"
+    meta["wall_s"] = time.perf_counter() - start
+    text, derived = report(cfg, res, meta, out)
+    result = {"meta": meta, "config": OmegaConf.to_container(cfg, resolve=True), "cells": res, "derived": derived,
+              "paper": {"table1": T1_PAPER, "table2": PAPER_T2, "table3": PAPER_T3}}
+    atomic_json(result, out / "results.json")
+    atomic_write(out / "REPORT.md", lambda tmp: Path(tmp).write_text(text))
+    print(f"\nwrote {out / 'REPORT.md'} and {out / 'results.json'} in {meta['wall_s'] / 60:.1f} min")
+    return result
+
+
+def versions() -> str:
+    import tensordict
+    import torchrl
+    import vmas
+
+    return (f"torchrl_marl_attack {tma.__version__}, torch {torch.__version__}, torchrl {torchrl.__version__}, "
+            f"tensordict {tensordict.__version__}, vmas {vmas.__version__}, python {platform.python_version()}")
+
+
+@hydra.main(config_path="config", config_name="paper", version_base=None)
+def main(cfg: DictConfig) -> None:
+    paper(cfg)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
