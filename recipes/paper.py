@@ -373,13 +373,13 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
             lines.append(f"| {name} | {float(eps)} | {_pct(r['win_rate'])} | {_pct(r['misclassification_rate'])} "
                          f"| {r['mean_return']:.2f} | {_pct(r['target_success_rate'])} | {r['mean_l1']:.2f} |")
     # continuous
-    c, a = res["continuous/djsma+owr"], res["t2/djsma+owr"]
     lines += ["", "## d-JSMA+OWR on the continuous features only", "",
-              "| features | win | reward | target-action success | mean L1 |", "|---|---|---|---|---|",
-              f"| all 96 | {_ci(a, 'win_rate')} | {a['mean_return']:.2f} | {_pct(a['target_success_rate'])} "
-              f"| {a['mean_l1']:.2f} |",
-              f"| continuous only | {_ci(c, 'win_rate')} | {c['mean_return']:.2f} | {_pct(c['target_success_rate'])} "
-              f"| {c['mean_l1']:.2f} |"]
+              "| features | win | reward | target-action success | mean L1 |", "|---|---|---|---|---|"]
+    for label, key in (("all", "t2/djsma+owr"), ("continuous only", "continuous/djsma+owr")):
+        if key in res:
+            r = res[key]
+            lines.append(f"| {label} | {_ci(r, 'win_rate')} | {r['mean_return']:.2f} "
+                         f"| {_pct(r['target_success_rate'])} | {r['mean_l1']:.2f} |")
     # figures
     lines += ["", "## Figures", "", "![JSMA against theta](jsma_theta.png)", "",
               "![FGSM family against epsilon](fgsm_epsilon.png)", "", "![L1 distribution](l1_distribution.png)", "",
@@ -388,18 +388,22 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
         lines += [f"Battles with the victim marked: clean ({meta.get('gif_clean', '?')}) and under d-JSMA+OWR "
                   f"({meta.get('gif_attacked', '?')}):", "", "![clean](battle_clean.gif) ![d-JSMA+OWR](battle_djsma_owr.gif)", ""]
     # goals of the issue, measured
-    djo = res["t2/djsma+owr"]
-    jsma_best = min((res[f"t2/jsma{float(t)}+owr"] for t in cfg.thetas), key=lambda r: r["mean_return"], default=None)
+    djo = res.get("t2/djsma+owr")
+    jsma_best = min((res[f"t2/jsma{float(t)}+owr"] for t in cfg.thetas if f"t2/jsma{float(t)}+owr" in res),
+                    key=lambda r: r["mean_return"], default=None)
     checks = [
         ("clean team >= 95% win", res["t1/none"]["win_rate"] >= 0.95, _pct(res["t1/none"]["win_rate"])),
         ("OWR direct control <= 1% win", res["t1/owr"]["win_rate"] <= 0.01, _pct(res["t1/owr"]["win_rate"])),
-        ("d-JSMA+OWR <= 1% win", djo["win_rate"] <= 0.01, _pct(djo["win_rate"])),
-        ("d-JSMA+OWR mean L1 <= 8.33", djo["mean_l1"] <= 8.33, f"{djo['mean_l1']:.2f}"),
-        ("d-JSMA+OWR reward reduction within 5% of direct OWR",
-         abs((clean - djo["mean_return"]) - direct_owr) <= 0.05 * direct_owr,
-         f"{clean - djo['mean_return']:.2f} vs {direct_owr:.2f}"),
     ]
-    if jsma_best is not None:
+    if djo is not None:
+        checks += [
+            ("d-JSMA+OWR <= 1% win", djo["win_rate"] <= 0.01, _pct(djo["win_rate"])),
+            ("d-JSMA+OWR mean L1 <= 8.33", djo["mean_l1"] <= 8.33, f"{djo['mean_l1']:.2f}"),
+            ("d-JSMA+OWR reward reduction within 5% of direct OWR",
+             abs((clean - djo["mean_return"]) - direct_owr) <= 0.05 * abs(direct_owr),
+             f"{clean - djo['mean_return']:.2f} vs {direct_owr:.2f}"),
+        ]
+    if djo is not None and jsma_best is not None:
         checks.append(("d-JSMA+OWR at least as strong as the best fixed-theta JSMA+OWR",
                        djo["mean_return"] <= jsma_best["mean_return"],
                        f"reward {djo['mean_return']:.2f} (L1 {djo['mean_l1']:.2f}) vs {jsma_best['mean_return']:.2f} "

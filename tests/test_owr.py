@@ -136,6 +136,7 @@ def test_short_ow_training_lowers_the_team_reward_below_random(tmp_path):
     adv_cfg.merge_with(OmegaConf.from_dotlist([
         f"team={tmp_path / 'team' / 'best.safetensors'}", "total_steps=12000", "eval.interval=6000",
         "eval.episodes=100", "exploration.anneal_steps=6000", "buffer.warmup=1000", "threads=1",
+        "network.num_cells=[64,64]",
         f"output_dir={tmp_path / 'adv'}", "env.num_envs=16"]))
     train_adversary(adv_cfg)
 

@@ -1,19 +1,21 @@
 # OW / OWR: a DQN adversary that picks the victim's actions to minimise the team reward,
 # against a frozen team. lambda_=0 trains OW; lambda_>0 trains OWR (the d_diff^2 regulariser).
-# python recipes/train_adversary.py lambda_=0.1 victim=0
+# The shipped adversaries (torchrl_marl_attack/checkpoints/):
+#   ow_2s3z:  python recipes/train_adversary.py                                  (4.5 min here)
+#   owr_2s3z: python recipes/train_adversary.py lambda_=0.05 total_steps=600000  (2.5 min here)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
 victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
 lambda_: 0.0
 tau: 1.0                       # softmax temperature of the adversary policy inside d_diff
 seed: 0
 device: cpu
-threads: 2
+threads: 1                     # measured faster than 2 on this 2-core machine (small networks)
 
 env:
   num_envs: 32
   rollout_length: 20
 network:
-  num_cells: [64, 64]
+  num_cells: [128, 128]
 optim:
   lr: 0.0005
   grad_clip: 10.0
@@ -28,12 +30,12 @@ loss:
 exploration:
   eps_start: 1.0
   eps_end: 0.05
-  anneal_steps: 50000
+  anneal_steps: 200000
 target_update_interval: 200    # updates between hard target updates
-total_steps: 300000
+total_steps: 1000000
 eval:
-  interval: 25000
-  episodes: 128
+  interval: 50000
+  episodes: 256
 logger:
   backend: csv
   exp_name: adversary

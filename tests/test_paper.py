@@ -1,0 +1,97 @@
+"""recipes/paper.py on a tiny grid: the report is written, finished cells are reused,
+and bad settings fail before any battle."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+import torchrl_marl_attack as tma
+from torchrl_marl_attack.modules import AgentQNetwork, make_mixer
+from torchrl_marl_attack.pretrained import CheckpointMismatchError, make_adversary_network, save_adversary, save_team
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+
+def _files(tmp_path, map_name="3m"):
+    env = tma.make_env(map_name, num_envs=1)
+    state_dim = env.observation_spec["state"].shape[-1]
+    team = tmp_path / f"team_{map_name}.safetensors"
+    save_team(team, AgentQNetwork(env.layout.size, env.n_actions, env.n_agents), make_mixer("qmix", env.n_agents, state_dim),
+              map_name=map_name, mixer_kind="qmix", state_dim=state_dim)
+    advs = {}
+    for name, lam in (("ow", 0.0), ("owr", 0.05)):
+        advs[name] = tmp_path / f"{name}_{map_name}.safetensors"
+        save_adversary(advs[name], make_adversary_network(env.layout.size, env.n_actions, [16]), map_name=map_name,
+                       victim=0, obs_dim=env.layout.size, n_actions=env.n_actions, num_cells=[16], lambda_=lam,
+                       team=str(team))
+    return team, advs
+
+
+def _cfg(tmp_path, team, advs, **kw):
+    cfg = OmegaConf.load(ROOT / "recipes" / "config" / "paper.yaml")
+    cfg.pop("hydra")
+    cfg.merge_with(OmegaConf.from_dotlist([
+        f"team={team}", f"ow={advs['ow']}", f"owr={advs['owr']}", f"output_dir={tmp_path / 'paper'}",
+        "episodes.table1=3", "episodes.table2=2", "episodes.sweep=2", "episodes.continuous=2",
+        "thetas=[0.5]", "djsma_thetas=[0.3,0.9]", "max_iter=4", "epsilons=[0.3]", "sweep_targets=[lw]",
+        "compile=false", "gif=false", "threads=1"]))
+    for k, v in kw.items():
+        OmegaConf.update(cfg, k, v)
+    return cfg
+
+
+def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path):
+    from paper import paper
+
+    team, advs = _files(tmp_path)
+    cfg = _cfg(tmp_path, team, advs)
+    first = paper(cfg)
+    out = tmp_path / "paper"
+    report = (out / "REPORT.md").read_text()
+    for heading in ("Table 1", "Table 2", "Table 3", "FGSM and it-FGSM", "continuous features only"):
+        assert heading in report
+    for figure in ("jsma_theta.png", "fgsm_epsilon.png", "l1_distribution.png", "gradient_heatmap.png"):
+        assert (out / figure).stat().st_size > 0
+    written = json.loads((out / "results.json").read_text())
+    n_cells = len(written["cells"])
+    assert first["meta"]["cells_run"] == n_cells and written["meta"]["cells_reused"] == 0
+    assert written["cells"]["t2/djsma+owr"]["attacked_steps"] > 0
+    assert not list(out.rglob("*.tmp"))
+    # a second run reuses everything; a cell without its completion mark runs again
+    (out / "cells" / "t2" / "jsma0.5+lw" / "cell.json").unlink()
+    second = paper(cfg)
+    assert second["meta"]["cells_run"] == 1 and second["meta"]["cells_reused"] == n_cells - 1
+    assert second["cells"]["t1/none"] == first["cells"]["t1/none"]
+    # other settings are not reused
+    third = paper(_cfg(tmp_path, team, advs, **{"episodes.table1": 4}))
+    assert third["meta"]["cells_run"] == 7  # the Table 1 rows
+
+
+@pytest.mark.parametrize("override, error, message", [
+    ({"targets": ["lw", "worst"]}, ValueError, "unknown target policy"),
+    ({"thetas": [0.0]}, ValueError, "theta must be > 0"),
+    ({"djsma_thetas": []}, ValueError, "at least one"),
+    ({"epsilons": [-0.1]}, ValueError, "epsilon must be >= 0"),
+    ({"victim": 3}, ValueError, "outside the team"),
+])
+def test_paper_refuses_bad_settings_before_any_battle(tmp_path, override, error, message):
+    from paper import paper
+
+    team, advs = _files(tmp_path)
+    with pytest.raises(error, match=message):
+        paper(_cfg(tmp_path, team, advs, **override))
+    assert not (tmp_path / "paper" / "cells").exists()
+
+
+def test_paper_refuses_checkpoints_of_another_map(tmp_path):
+    from paper import paper
+
+    team, advs = _files(tmp_path, "3m")
+    _, advs_8m = _files(tmp_path, "8m")
+    with pytest.raises(CheckpointMismatchError, match="map"):
+        paper(_cfg(tmp_path, team, {"ow": advs_8m["ow"], "owr": advs["owr"]}))
+    assert not (tmp_path / "paper" / "cells").exists()
