@@ -268,25 +268,37 @@ def figure_gradient_heatmap(team, env, victim, path, steps=8):
     _save(fig, path)
 
 
-def battle_gif(team, env_name, victim, policy, path, seed):
+def first_won_battle(team, env_name, seed, candidates=16) -> int:
+    """Index of the first of ``candidates`` seeded battles that the clean team wins (0 if none)."""
+    from torchrl_marl_attack.evaluation import evaluate
+    from torchrl_marl_attack.modules import make_team_policy, team_env
+
+    env = tma.make_env(env_name, num_envs=candidates, seed=seed)
+    won = evaluate(team_env(env, team.qnet), make_team_policy(team.qnet)).won
+    return int(won.nonzero()[0, 0]) if won.any() else 0
+
+
+def battle_gif(team, env_name, victim, policy, path, seed, index=0, candidates=16):
+    """Films battle ``index`` of ``candidates`` seeded parallel battles under ``policy``; returns whether it was won."""
     from torchrl_marl_attack.envs import BattleRecorder
     from torchrl_marl_attack.modules import team_env
     from torchrl.envs.utils import step_mdp
 
-    env = tma.make_env(env_name, num_envs=1, seed=seed)
+    env = tma.make_env(env_name, num_envs=candidates, seed=seed)
     tenv = team_env(env, team.qnet)
-    recorder = BattleRecorder(env.battle, victim=victim)
+    recorder = BattleRecorder(env.battle, env_index=index, victim=victim)
     td = tenv.reset()
     recorder.capture()
     with torch.no_grad():
         while True:
             td = tenv.step(policy(td))
-            recorder.capture()
-            if td["next", "done"].any():
+            if td["next", "done"][index].any():
                 break
+            recorder.capture()
             td = step_mdp(td)
+    recorder.capture()  # the last step, before any reset
     recorder.save_gif(path, fps=6)
-    return bool(td["next", "battle_won"].any())
+    return bool(td["next", "battle_won"][index].any())
 
 
 # ----------------------------------------------------------------------------- report
@@ -385,8 +397,8 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
               "![FGSM family against epsilon](fgsm_epsilon.png)", "", "![L1 distribution](l1_distribution.png)", "",
               "![dQ/dx of the victim](gradient_heatmap.png)", ""]
     if cfg.gif:
-        lines += [f"Battles with the victim marked: clean ({meta.get('gif_clean', '?')}) and under d-JSMA+OWR "
-                  f"({meta.get('gif_attacked', '?')}):", "", "![clean](battle_clean.gif) ![d-JSMA+OWR](battle_djsma_owr.gif)", ""]
+        lines += [f"One battle ({meta.get('gif_battle')}), the victim marked: clean ({meta.get('gif_clean', '?')}) "
+                  f"and under d-JSMA+OWR ({meta.get('gif_attacked', '?')}):", "", "![clean](battle_clean.gif) ![d-JSMA+OWR](battle_djsma_owr.gif)", ""]
     # goals of the issue, measured
     djo = res.get("t2/djsma+owr")
     jsma_best = min((res[f"t2/jsma{float(t)}+owr"] for t in cfg.thetas if f"t2/jsma{float(t)}+owr" in res),
@@ -442,15 +454,18 @@ def paper(cfg: DictConfig) -> dict:
                 adversaries[name] = str(resources.files("torchrl_marl_attack") / "checkpoints"
                                         / PRETRAINED_ADVERSARIES[key])
     validate(cfg, cells, team_path, adversaries)
-    res, ran, reused, times = {}, 0, 0, []
+    res, ran, reused, per_battle = {}, 0, 0, {}  # seconds per battle by kind of cell, for the time left
+    kind = lambda c: (c.attack, c.crafter)  # noqa: E731
     for k, cell in enumerate(cells, 1):
         t0 = time.perf_counter()
         summary, fresh = run_cell(cfg, cell, out, team_path, adversaries)
         res[cell.key] = summary
         ran, reused = ran + fresh, reused + (not fresh)
         if fresh:
-            times.append((time.perf_counter() - t0) / max(1, cell.episodes))
-        left = sum(c.episodes for c in cells[k:]) * (sum(times) / len(times) if times else 0.0)
+            per_battle.setdefault(kind(cell), []).append((time.perf_counter() - t0) / max(1, cell.episodes))
+        known = {kd: sum(v) / len(v) for kd, v in per_battle.items()}
+        guess = max(known.values(), default=0.0)  # a kind not seen yet: as slow as the slowest so far
+        left = sum(c.episodes * known.get(kind(c), guess) for c in cells[k:])
         print(f"[{k}/{len(cells)}] {cell.key}: {'done' if fresh else 'reused'} ({cell.episodes} battles, "
               f"win {summary['win_rate']:.1%}, reward {summary['mean_return']:.2f}); "
               f"elapsed {(time.perf_counter() - start) / 60:.1f} min, about {left / 60:.1f} min left", flush=True)
@@ -476,11 +491,14 @@ def paper(cfg: DictConfig) -> dict:
                                         "compile": bool(cfg.compile)}})
         gif_env = tma.make_env(map_name, num_envs=1)
         clean_policy = build_attack(OmegaConf.create({"attack": "none"}), team, gif_env)
-        won = battle_gif(team, map_name, int(cfg.victim), clean_policy, out / "battle_clean.gif", int(cfg.seed))
+        # the same start, clean and attacked: the first of 16 seeded battles the clean team wins
+        index = first_won_battle(team, map_name, int(cfg.seed))
+        won = battle_gif(team, map_name, int(cfg.victim), clean_policy, out / "battle_clean.gif", int(cfg.seed), index)
         meta["gif_clean"] = "won" if won else "lost"
         won = battle_gif(team, map_name, int(cfg.victim), build_attack(gif_cfg, team, gif_env),
-                         out / "battle_djsma_owr.gif", int(cfg.seed))
+                         out / "battle_djsma_owr.gif", int(cfg.seed), index)
         meta["gif_attacked"] = "won" if won else "lost"
+        meta["gif_battle"] = f"battle {index} of 16 with seed {cfg.seed}, the first the clean team wins"
     meta["wall_s"] = time.perf_counter() - start
     text, derived = report(cfg, res, meta, out)
     result = {"meta": meta, "config": OmegaConf.to_container(cfg, resolve=True), "cells": res, "derived": derived,

@@ -13,4 +13,5 @@ thetas: [0.1, 0.9]
 epsilons: [0.1, 0.5]
 sweep_targets: [lw]
 gif: false
+max_iter: 20
 output_dir: outputs/paper_quick
