@@ -1,9 +1,9 @@
-# Two commands do all the set-up: `make demo` and `make test` create .venv if needed.
+# Every target does its own set-up: `make paper`, `make demo`, `make test` create .venv if needed.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench install clean
+.PHONY: paper paper-quick demo test bench install clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -14,6 +14,12 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 install: $(STAMP)
+
+paper: $(STAMP)
+	$(PY) recipes/paper.py
+
+paper-quick: $(STAMP)
+	$(PY) recipes/paper.py --config-name paper_quick
 
 demo: $(STAMP)
 	$(PY) recipes/demo.py

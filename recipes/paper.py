@@ -420,6 +420,14 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
                        djo["mean_return"] <= jsma_best["mean_return"],
                        f"reward {djo['mean_return']:.2f} (L1 {djo['mean_l1']:.2f}) vs {jsma_best['mean_return']:.2f} "
                        f"(L1 {jsma_best['mean_l1']:.2f})"))
+    if best_itfgsm is not None:  # it-FGSM weaker than JSMA at the same L1: a JSMA+LW cell as cheap and stronger
+        it = res[best_itfgsm]
+        cheaper = [res[k] for k in res if k.startswith("t2/") and k.endswith("+lw") and res[k]["mean_l1"] <= it["mean_l1"]]
+        best = min(cheaper, key=lambda r: r["mean_return"], default=None)
+        checks.append(("it-FGSM+LW weaker than a (d-)JSMA+LW of at most its L1", best is not None and
+                       best["mean_return"] < it["mean_return"],
+                       f"it-FGSM reward {it['mean_return']:.2f} at L1 {it['mean_l1']:.2f}" + (
+                           "" if best is None else f"; JSMA {best['mean_return']:.2f} at L1 {best['mean_l1']:.2f}")))
     fgsm_best = min((res[f"sweep/fgsm{float(e)}"] for e in cfg.epsilons), key=lambda r: r["mean_return"])
     checks.append(("untargeted FGSM weaker than the Random target (direct)",
                    fgsm_best["mean_return"] > res["t1/random"]["mean_return"],
