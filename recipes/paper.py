@@ -3,7 +3,8 @@
     python recipes/paper.py                               # shipped team and adversaries (README's main command)
     python recipes/paper.py --config-name paper_quick     # a one-minute look
     python recipes/paper.py episodes.table2=500 seed=1    # Hydra overrides
-    python recipes/paper.py retrain=true                  # train the team, OW and OWR first (hours on a CPU)
+    python recipes/paper.py retrain=true                  # train the team, OW and OWR first (about 1 h on a CPU)
+    python recipes/paper.py retrain=true 'retrain_team=[total_steps=500000]'   # ... with recipe overrides
 
 The grid (each cell one vectorised evaluation through ``recipes/evaluate.py``):
 
@@ -92,22 +93,15 @@ def grid(cfg: DictConfig) -> list[Cell]:
     return cells
 
 
-def validate(cfg: DictConfig, cells: list[Cell], team_path: str, adversaries: dict) -> None:
-    """Every check that can fail, before any battle starts (clear errors, nothing written)."""
-    meta = read_metadata(team_path)
-    spec = get_map(meta["map"])
+def validate_grid(cfg: DictConfig, cells: list[Cell], map_name: str) -> None:
+    """The settings' checks (before any training or battle): names, steps, budgets, victim."""
+    spec = get_map(map_name)
     if isinstance(cfg.victim, bool) or not 0 <= int(cfg.victim) < spec.n_agents:
         raise ValueError(f"victim {cfg.victim} is outside the team of {spec.n_agents} agents of map "
                          f"{spec.name!r} (valid: 0..{spec.n_agents - 1})")
     if not cfg.thetas and not cfg.djsma_thetas:
         raise ValueError("thetas and djsma_thetas are both empty: Table 2 needs at least one")
-    env = tma.make_env(spec.name, num_envs=1)
-    load_team(team_path, env=env)  # refuses a team of another map
-    for name, path in adversaries.items():
-        adversary = load_adversary(path, env=env)  # refuses an adversary of another map
-        if adversary.victim != int(cfg.victim):
-            raise ValueError(f"the {name} adversary {path} was trained for victim {adversary.victim}, "
-                             f"not victim {cfg.victim}; pass {name}=<path> or victim={adversary.victim}")
+    layout = tma.make_env(spec.name, num_envs=1).layout
     for cell in cells:
         if cell.attack not in ATTACKS:
             raise ValueError(f"cell {cell.key}: unknown attack {cell.attack!r}; choose one of {list(ATTACKS)}")
@@ -117,9 +111,20 @@ def validate(cfg: DictConfig, cells: list[Cell], team_path: str, adversaries: di
         if cell.crafter is not None:
             if cell.crafter not in CRAFTERS:
                 raise ValueError(f"cell {cell.key}: unknown crafter {cell.crafter!r}; choose one of {list(CRAFTERS)}")
-            make_crafter(cell.crafter, layout=env.layout, **cell.options)  # theta <= 0, epsilon < 0, ...
+            make_crafter(cell.crafter, layout=layout, **cell.options)  # theta <= 0, epsilon < 0, ...
         if int(cell.episodes) < 1:
             raise ValueError(f"cell {cell.key}: episodes must be >= 1, got {cell.episodes}")
+
+
+def validate_checkpoints(cfg: DictConfig, team_path: str, adversaries: dict) -> None:
+    """The team and adversaries fit the map and the victim (before any battle)."""
+    env = tma.make_env(read_metadata(team_path)["map"], num_envs=1)
+    load_team(team_path, env=env)  # refuses a team of another map
+    for name, path in adversaries.items():
+        adversary = load_adversary(path, env=env)  # refuses an adversary of another map
+        if adversary.victim != int(cfg.victim):
+            raise ValueError(f"the {name} adversary {path} was trained for victim {adversary.victim}, "
+                             f"not victim {cfg.victim}; pass {name}=<path> or victim={adversary.victim}")
 
 
 def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
@@ -130,7 +135,9 @@ def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
     config_dir = Path(__file__).resolve().parent / "config"
     team_cfg = OmegaConf.load(config_dir / "train_team.yaml")
     team_cfg.pop("hydra")
-    team_cfg.seed, team_cfg.device, team_cfg.output_dir = int(cfg.seed), cfg.device, str(out / "train" / "team")
+    team_cfg.seed, team_cfg.device = int(cfg.seed), cfg.device
+    team_cfg.merge_with(OmegaConf.from_dotlist(list(cfg.get("retrain_team", []))))
+    team_cfg.output_dir = str(out / "train" / "team")
     print("== retrain: the QMIX team")
     train_team.train(team_cfg)
     team_path = str(out / "train" / "team" / "best.safetensors")
@@ -139,7 +146,9 @@ def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
         adv_cfg = OmegaConf.load(config_dir / "train_adversary.yaml")
         adv_cfg.pop("hydra")
         adv_cfg.team, adv_cfg.lambda_, adv_cfg.victim = team_path, lam, int(cfg.victim)
-        adv_cfg.seed, adv_cfg.device, adv_cfg.output_dir = int(cfg.seed), cfg.device, str(out / "train" / name)
+        adv_cfg.seed, adv_cfg.device = int(cfg.seed), cfg.device
+        adv_cfg.merge_with(OmegaConf.from_dotlist(list(cfg.get("retrain_adversary", []))))
+        adv_cfg.output_dir = str(out / "train" / name)
         print(f"== retrain: the {name.upper()} adversary")
         train_adversary.train(adv_cfg)
         adversaries[name] = str(out / "train" / name / "best.safetensors")
@@ -445,10 +454,14 @@ def paper(cfg: DictConfig) -> dict:
     out = Path(cfg.output_dir)
     cells = grid(cfg)
     if cfg.retrain:
+        team_cfg = OmegaConf.load(Path(__file__).resolve().parent / "config" / "train_team.yaml")
+        team_cfg.merge_with(OmegaConf.from_dotlist(list(cfg.get("retrain_team", []))))
+        validate_grid(cfg, cells, team_cfg.map)  # before hours of training
         team_path, adversaries = retrain(cfg, out)
     else:
         team_path = resolve_team_path(cfg.team)
         map_name = read_metadata(team_path)["map"]
+        validate_grid(cfg, cells, map_name)
         adversaries = {}
         for name in ("ow", "owr"):
             if cfg.get(name):
@@ -461,7 +474,7 @@ def paper(cfg: DictConfig) -> dict:
 
                 adversaries[name] = str(resources.files("torchrl_marl_attack") / "checkpoints"
                                         / PRETRAINED_ADVERSARIES[key])
-    validate(cfg, cells, team_path, adversaries)
+    validate_checkpoints(cfg, team_path, adversaries)
     res, ran, reused, per_battle = {}, 0, 0, {}  # seconds per battle by kind of cell, for the time left
     kind = lambda c: (c.attack, c.crafter)  # noqa: E731
     for k, cell in enumerate(cells, 1):

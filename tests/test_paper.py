@@ -95,3 +95,32 @@ def test_paper_refuses_checkpoints_of_another_map(tmp_path):
     with pytest.raises(CheckpointMismatchError, match="map"):
         paper(_cfg(tmp_path, team, {"ow": advs_8m["ow"], "owr": advs["owr"]}))
     assert not (tmp_path / "paper" / "cells").exists()
+
+
+def test_paper_retrains_everything_through_the_recipes(tmp_path):
+    """retrain=true: the team, then OW and OWR, by the recipes, then the grid on them (tiny settings)."""
+    from paper import paper
+
+    tma.register_map(tma.MapSpec("test_3m_vs_2m", allies=("marine",) * 3, enemies=("marine",) * 2,
+                                 episode_limit=40, spawn_gap=10.0), overwrite=True)
+    cfg = _cfg(tmp_path, "unused", {"ow": "unused", "owr": "unused"}, retrain=True, ow=None, owr=None)
+    cfg.retrain_team = ["map=test_3m_vs_2m", "total_steps=1200", "eval.interval=600", "eval.episodes=8",
+                        "threads=1", "env.num_envs=8", "env.rollout_length=25"]
+    cfg.retrain_adversary = ["total_steps=1200", "eval.interval=600", "eval.episodes=8", "buffer.warmup=200",
+                             "threads=1", "env.num_envs=8", "network.num_cells=[16]"]
+    result = paper(cfg)
+    out = tmp_path / "paper"
+    for name in ("team", "ow", "owr"):
+        assert (out / "train" / name / "best.safetensors").exists()
+    assert result["meta"]["team"].endswith("train/team/best.safetensors")
+    assert result["meta"]["adversaries"]["owr"].endswith("train/owr/best.safetensors")
+    assert (out / "REPORT.md").exists()
+
+
+def test_paper_refuses_bad_settings_before_retraining(tmp_path):
+    from paper import paper
+
+    cfg = _cfg(tmp_path, "unused", {"ow": "unused", "owr": "unused"}, retrain=True, thetas=[-1.0])
+    with pytest.raises(ValueError, match="theta must be > 0"):
+        paper(cfg)
+    assert not (tmp_path / "paper" / "train").exists()

@@ -6,6 +6,8 @@ team: pretrained:qmix_2s3z   # or a team .safetensors
 ow: null                     # OW adversary .safetensors; default: the shipped ow_2s3z
 owr: null                    # OWR adversary; default: the shipped owr_2s3z
 retrain: false               # true: train the team, then OW and OWR, with the recipes' own configs
+retrain_team: []             # overrides of recipes/config/train_team.yaml, e.g. [total_steps=500000]
+retrain_adversary: []        # overrides of recipes/config/train_adversary.yaml (both OW and OWR)
 victim: 0                    # the attacked agent (2s3z: 0 and 1 are the Stalkers)
 seed: 0
 device: cpu
