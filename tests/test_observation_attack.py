@@ -138,3 +138,23 @@ def test_works_on_a_vmas_builtin_scenario():
     assert torch.equal(td["attack", "crafted"], choice == td["attack", "target_action"])
     assert td["attack", "success"].float().mean() > 0.5
     env.step(td)  # the env accepts the attacked team's actions
+
+
+def test_a_torchrl_collector_runs_the_attacked_policy():
+    """The attack is a module of the policy: TorchRL's Collector collects attacked battles unchanged."""
+    from torchrl.collectors import Collector
+
+    env, qnet = _team(seed=4, n_envs=4)
+    policy = _attacked_policy(qnet, DynamicJSMA(thetas=(0.3, 0.9), max_iter=5), target=RandomTarget(VICTIM, seed=1))
+    collector = Collector(env, policy, frames_per_batch=4 * 10, total_frames=4 * 20,
+                          auto_register_policy_transforms=False)  # team_env already has them
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2
+    for batch in batches:
+        assert batch.batch_size == torch.Size([4, 10])
+        attacked = batch["attack", "attacked"]
+        assert attacked.any()
+        # the stored observation is the perturbed one; the clean one sits beside it
+        delta = batch["agents", "observation"][..., VICTIM, :] - batch["attack", "clean_observation"]
+        assert torch.allclose(batch["attack", "l1"], delta.abs().sum(-1))
