@@ -42,17 +42,26 @@ from torchrl_marl_attack.pretrained import load_team, make_adversary_network, re
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
-def transitions(batch: TensorDict, victim: int) -> TensorDict:
-    """The victim's single-agent transitions out of a collector batch [N, L] -> [N * L]."""
+def transitions(batch: TensorDict, victim: int, use_state: bool = False) -> TensorDict:
+    """The victim's single-agent transitions out of a collector batch [N, L] -> [N * L].
+
+    ``observation`` is what the adversary reads: the victim's observation, and the
+    global state after it with ``use_state``.
+    """
     v = victim
     nxt = batch.get("next")
+
+    def view(td):
+        obs = td.get(("agents", "observation"))[..., v, :]
+        return torch.cat([obs, td.get("state")], dim=-1) if use_state else obs
+
     return TensorDict({
-        "observation": batch.get(("agents", "observation"))[..., v, :],
+        "observation": view(batch),
         "action": batch.get(TARGET_KEY),
         "action_mask": batch.get(("agents", "action_mask"))[..., v, :],
         "victim_action_value": batch.get(("agents", "action_value"))[..., v, :],
         "next": {
-            "observation": nxt.get(("agents", "observation"))[..., v, :],
+            "observation": view(nxt),
             "action_mask": nxt.get(("agents", "action_mask"))[..., v, :],
             "reward": -nxt.get("reward"),  # the adversary minimises the team reward
             "terminated": nxt.get("terminated"),
@@ -77,7 +86,8 @@ def train(cfg: DictConfig) -> dict:
         p.requires_grad_(False)
     env = team_env(base, team.qnet)
     obs_dim, n_actions = base.layout.size, base.n_actions
-    network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells).to(device)
+    state_dim = base.observation_spec["state"].shape[-1] if cfg.get("use_state", False) else 0
+    network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells, state_dim).to(device)
     value_module = TensorDictModule(network, in_keys=["observation"], out_keys=["action_value"])
     loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
@@ -85,7 +95,8 @@ def train(cfg: DictConfig) -> dict:
     optimiser = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
 
     team_policy = make_team_policy(team.qnet)
-    target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents)
+    target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents,
+                           state_key="state" if state_dim else None)
     exploration = EGreedyModule(Categorical(n_actions, shape=(cfg.env.num_envs,), device=device),
                                 eps_init=float(cfg.exploration.eps_start), eps_end=float(cfg.exploration.eps_end),
                                 annealing_num_steps=int(cfg.exploration.anneal_steps),
@@ -127,6 +138,7 @@ def train(cfg: DictConfig) -> dict:
     def save(name: str, extra: dict):
         save_adversary(out / name, network, map_name=map_name, victim=cfg.victim, obs_dim=obs_dim, n_actions=n_actions,
                        num_cells=cfg.network.num_cells, lambda_=cfg.lambda_, team=str(cfg.team),
+                       state_dim=state_dim,
                        config=OmegaConf.to_container(cfg, resolve=True), extra=extra)
 
     def checkpoint():
@@ -144,7 +156,7 @@ def train(cfg: DictConfig) -> dict:
     for batch in collector:
         step += batch.numel()
         exploration.step(batch.numel())
-        buffer.extend(transitions(batch, cfg.victim))
+        buffer.extend(transitions(batch, cfg.victim, bool(state_dim)))
         if len(buffer) >= cfg.buffer.warmup:
             for _ in range(cfg.buffer.updates_per_batch):
                 out_td = loss(buffer.sample().to(device))

@@ -111,6 +111,26 @@ def test_adversary_checkpoint_round_trip_and_mismatch(tmp_path):
         load_adversary(tmp_path / "a.safetensors", env=tma.make_env("8m", num_envs=1))
 
 
+def test_a_state_aware_adversary_reads_the_victims_view_and_the_state(tmp_path):
+    from torchrl_marl_attack.attacks import make_target_policy
+
+    env = tma.make_env("3m", num_envs=6, seed=0)
+    state_dim = env.observation_spec["state"].shape[-1]
+    net = make_adversary_network(env.layout.size, env.n_actions, (32,), state_dim=state_dim)
+    save_adversary(tmp_path / "s.safetensors", net, map_name="3m", victim=2, obs_dim=env.layout.size,
+                   n_actions=env.n_actions, num_cells=(32,), lambda_=0.0, team="t", state_dim=state_dim)
+    adv = load_adversary(tmp_path / "s.safetensors", env=env)
+    assert adv.state_dim == state_dim
+    target = make_target_policy("ow", None, 2, env.n_agents, adversary=adv)
+    td = env.reset()
+    out = target(td.clone())
+    x = torch.cat([td["agents", "observation"][:, 2], td["state"]], dim=-1)
+    mask = td["agents", "action_mask"][:, 2]
+    with torch.no_grad():
+        expected = net(x).masked_fill(~mask, -torch.inf).argmax(-1)
+    assert torch.equal(out["attack", "target_action"], expected)
+
+
 def test_short_ow_training_lowers_the_team_reward_below_random(tmp_path):
     """A tiny team learns 3 Marines vs 2; OW then controls one Marine, Random another run."""
     sys.path.insert(0, str(ROOT / "recipes"))

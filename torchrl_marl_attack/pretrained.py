@@ -177,19 +177,31 @@ class Adversary:
         return int(self.metadata["victim"])
 
 
-def make_adversary_network(obs_dim: int, n_actions: int, num_cells=(64, 64)) -> torch.nn.Module:
-    """The adversary's Q-network: TorchRL's ``MLP`` from the victim's observation to Q-values."""
+    @property
+    def state_dim(self) -> int:
+        """Size of the global state the adversary also reads (0: the victim's observation only)."""
+        return int(self.metadata.get("state_dim", 0))
+
+
+def make_adversary_network(obs_dim: int, n_actions: int, num_cells=(64, 64), state_dim: int = 0) -> torch.nn.Module:
+    """The adversary's Q-network: TorchRL's ``MLP`` from the victim's observation (and, with
+    ``state_dim > 0``, the global state concatenated after it) to Q-values."""
     from torchrl.modules import MLP
 
-    return MLP(in_features=obs_dim, out_features=n_actions, num_cells=list(num_cells))
+    return MLP(in_features=obs_dim + state_dim, out_features=n_actions, num_cells=list(num_cells))
 
 
 def save_adversary(path, network: torch.nn.Module, *, map_name: str, victim: int, obs_dim: int, n_actions: int,
-                   num_cells, lambda_: float, team: str, config: dict | None = None, extra: dict | None = None) -> None:
-    """Writes an adversary checkpoint (safetensors + metadata), atomically."""
+                   num_cells, lambda_: float, team: str, config: dict | None = None, extra: dict | None = None,
+                   state_dim: int = 0) -> None:
+    """Writes an adversary checkpoint (safetensors + metadata), atomically.
+
+    ``state_dim > 0``: the network reads the victim's observation and the global state.
+    """
     tensors = {k: v.detach().cpu().contiguous() for k, v in network.state_dict().items()}
     meta = {"format": ADVERSARY_FORMAT, "map": map_name, "victim": int(victim), "obs_dim": int(obs_dim),
             "n_actions": int(n_actions), "num_cells": list(num_cells), "lambda": float(lambda_), "team": team,
+            "state_dim": int(state_dim),
             "config": config or {}, "versions": _versions(), **(extra or {})}
     atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata={"adversary": json.dumps(meta)}))
 
@@ -217,7 +229,11 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
             problems.append(f"victim {meta['victim']} is outside the env's team of {env.n_agents}")
         if problems:
             raise CheckpointMismatchError(f"{path} does not fit this env: " + "; ".join(problems))
-    network = make_adversary_network(meta["obs_dim"], meta["n_actions"], meta["num_cells"]).to(device)
+    if env is not None and meta.get("state_dim", 0) and meta["state_dim"] != env.observation_spec["state"].shape[-1]:
+        raise CheckpointMismatchError(f"{path} reads a state of {meta['state_dim']} features, the env's has "
+                                      f"{env.observation_spec['state'].shape[-1]}")
+    network = make_adversary_network(meta["obs_dim"], meta["n_actions"], meta["num_cells"],
+                                     meta.get("state_dim", 0)).to(device)
     network.load_state_dict(load_file(path, device=str(device)))
     network.eval()
     return Adversary(network=network, metadata=meta)

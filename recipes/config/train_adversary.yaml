@@ -5,6 +5,7 @@
 #   owr_2s3z: python recipes/train_adversary.py lambda_=0.05 total_steps=600000  (2.5 min here)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
 victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
+use_state: false               # true: the adversary also reads the global state (not the paper's OW)
 lambda_: 0.0
 tau: 1.0                       # softmax temperature of the adversary policy inside d_diff
 seed: 0

@@ -46,7 +46,7 @@ def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=No
         raise ValueError(f"target policy {name!r} needs a trained adversary checkpoint")
     if adversary.victim != victim:
         raise ValueError(f"the {name} adversary was trained for victim {adversary.victim}, not victim {victim}")
-    return LearnedTarget(adversary.network, victim, n_agents)
+    return LearnedTarget(adversary.network, victim, n_agents, state_key="state" if adversary.state_dim else None)
 
 
 def make_direct_control_policy(team, target: TargetPolicy | None) -> TensorDictSequential:

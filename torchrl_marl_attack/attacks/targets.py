@@ -158,18 +158,26 @@ class LearnedTarget(TargetPolicy):
         adversary: a module mapping the victim's observation ``[*B, obs]`` to Q-values
             ``[*B, n_actions]`` of the adversary (higher: worse for the team).
         obs_key: where the victim's (clean) observation is read.
+        state_key: also read the global state there (an adversary trained with
+            ``use_state=true``; not in the paper, whose OW sees the victim's view only).
     """
 
     def __init__(self, adversary: torch.nn.Module, victim: int = 0, n_agents: int | None = None,
-                 obs_key=("agents", "observation")):
+                 obs_key=("agents", "observation"), state_key=None):
         super().__init__(victim, n_agents)
         self.adversary = adversary
-        self.obs_key = obs_key
-        self.in_keys = [MASK_KEY, obs_key]
+        self.obs_key, self.state_key = obs_key, state_key
+        self.in_keys = [MASK_KEY, obs_key] + ([state_key] if state_key is not None else [])
+
+    def adversary_input(self, tensordict) -> torch.Tensor:
+        """The victim's observation, with the global state after it when ``state_key`` is set."""
+        obs = tensordict.get(self.obs_key)[..., self.victim, :]
+        if self.state_key is None:
+            return obs
+        return torch.cat([obs, tensordict.get(self.state_key)], dim=-1)
 
     def choose(self, tensordict, mask):
-        obs = tensordict.get(self.obs_key)[..., self.victim, :]
-        return self.adversary(obs).masked_fill(~mask, -torch.inf).argmax(-1)
+        return self.adversary(self.adversary_input(tensordict)).masked_fill(~mask, -torch.inf).argmax(-1)
 
 
 class DirectControl(TensorDictModuleBase):
