@@ -42,6 +42,7 @@ from torchrl_marl_attack.pretrained import (
     load_pretrained_adversary,
     load_team,
     read_metadata,
+    resolve_adversary_path,
     resolve_team_path,
 )
 from torchrl_marl_attack.utils import atomic_json
@@ -66,7 +67,7 @@ def build_attack(cfg: DictConfig, team, env):
     adversary = None
     if target_name in ("ow", "owr"):
         if cfg.get("adversary"):
-            adversary = load_adversary(cfg.adversary, env=env, device=cfg.device)
+            adversary = load_adversary(resolve_adversary_path(cfg.adversary), env=env, device=cfg.device)
         else:
             name = f"{target_name}_{env.map.name}"
             if name not in PRETRAINED_ADVERSARIES:

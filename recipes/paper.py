@@ -37,7 +37,7 @@ from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from evaluate import ATTACKS, run as evaluate_cell  # noqa: E402
-from table1 import LABELS as T1_LABELS, PAPER as T1_PAPER  # noqa: E402
+from table1 import LABELS as T1_LABELS, LEARNED, PAPER as T1_PAPER, row_settings  # noqa: E402
 
 import torchrl_marl_attack as tma  # noqa: E402
 from torchrl_marl_attack.attacks import CRAFTERS, TARGET_POLICIES, make_crafter  # noqa: E402
@@ -46,7 +46,9 @@ from torchrl_marl_attack.pretrained import (  # noqa: E402
     PRETRAINED_ADVERSARIES,
     load_adversary,
     load_team,
+    pretrained_adversary_path,
     read_metadata,
+    resolve_adversary_path,
     resolve_team_path,
 )
 from torchrl_marl_attack.utils import atomic_json, atomic_write  # noqa: E402
@@ -66,30 +68,44 @@ class Cell:
     key: str  # also its folder under cells/
     attack: str  # none | absent | direct | perturb
     episodes: int
-    target: str | None = None
+    target: str | None = None  # the target policy (TARGET_POLICIES)
     crafter: str | None = None
     options: dict = field(default_factory=dict)
+    adversary: str | None = None  # for ow / owr: which adversary (a key of LEARNED)
+
+
+def target_of(label: str) -> tuple[str, str | None]:
+    """A target label of the config (lw, ow, owr, ow_obs, ...) -> (target policy, adversary key)."""
+    if label in LEARNED:
+        return LEARNED[label][0], label
+    return label, None
 
 
 def grid(cfg: DictConfig) -> list[Cell]:
     """Every cell the report needs, in the order they run (cheap ones first)."""
     e = cfg.episodes
-    cells = [Cell("t1/none", "none", e.table1), Cell("t1/absent", "absent", e.table1)]
-    cells += [Cell(f"t1/{t}", "direct", e.table1, target=t) for t in ("random", "qmix_worst", "lw", "ow", "owr")]
+    cells = []
+    for name in ("none", "absent", "random", "qmix_worst", "lw", "ow_obs", "owr_obs", "ow", "owr"):
+        row = row_settings(name, {})
+        cells.append(Cell(f"t1/{name}", row["attack"], e.table1, target=row["target"],
+                          adversary=name if name in LEARNED else None))
     jsma = dict(max_iter=int(cfg.max_iter), compile=bool(cfg.compile))
-    for target in cfg.targets:
+    dthetas = [float(t) for t in cfg.djsma_thetas]
+    for label in cfg.targets:
+        target, adversary = target_of(label)
         for theta in cfg.thetas:
-            cells.append(Cell(f"t2/jsma{float(theta)}+{target}", "perturb", e.table2, target, "jsma",
-                              dict(jsma, theta=float(theta))))
-        cells.append(Cell(f"t2/djsma+{target}", "perturb", e.table2, target, "djsma",
-                          dict(jsma, thetas=[float(t) for t in cfg.djsma_thetas])))
+            cells.append(Cell(f"t2/jsma{float(theta)}+{label}", "perturb", e.table2, target, "jsma",
+                              dict(jsma, theta=float(theta)), adversary))
+        cells.append(Cell(f"t2/djsma+{label}", "perturb", e.table2, target, "djsma", dict(jsma, thetas=dthetas),
+                          adversary))
     cells.append(Cell("continuous/djsma+owr", "perturb", e.continuous, "owr", "djsma",
-                      dict(jsma, thetas=[float(t) for t in cfg.djsma_thetas], continuous_only=True)))
+                      dict(jsma, thetas=dthetas, continuous_only=True), "owr"))
     for eps in cfg.epsilons:
         cells.append(Cell(f"sweep/fgsm{float(eps)}", "perturb", e.sweep, "lw", "fgsm", dict(epsilon=float(eps))))
-        for target in cfg.sweep_targets:
-            cells.append(Cell(f"sweep/itfgsm{float(eps)}+{target}", "perturb", e.sweep, target, "itfgsm",
-                              dict(epsilon=float(eps), step_size=float(cfg.itfgsm_step))))
+        for label in cfg.sweep_targets:
+            target, adversary = target_of(label)
+            cells.append(Cell(f"sweep/itfgsm{float(eps)}+{label}", "perturb", e.sweep, target, "itfgsm",
+                              dict(epsilon=float(eps), step_size=float(cfg.itfgsm_step)), adversary))
     return cells
 
 
@@ -142,10 +158,12 @@ def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
     train_team.train(team_cfg)
     team_path = str(out / "train" / "team" / "best.safetensors")
     adversaries = {}
-    for name, lam in (("ow", 0.0), ("owr", 0.05)):
+    for name, lam, use_state in (("ow", 0.0, True), ("owr", 0.05, True), ("ow_obs", 0.0, False),
+                                 ("owr_obs", 0.05, False)):
         adv_cfg = OmegaConf.load(config_dir / "train_adversary.yaml")
         adv_cfg.pop("hydra")
         adv_cfg.team, adv_cfg.lambda_, adv_cfg.victim = team_path, lam, int(cfg.victim)
+        adv_cfg.use_state = use_state
         adv_cfg.seed, adv_cfg.device = int(cfg.seed), cfg.device
         adv_cfg.merge_with(OmegaConf.from_dotlist(list(cfg.get("retrain_adversary", []))))
         adv_cfg.output_dir = str(out / "train" / name)
@@ -157,7 +175,7 @@ def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
 
 def signature(cfg: DictConfig, cell: Cell, team_path: str, adversaries: dict) -> dict:
     """What a finished cell's results depend on; a cell is reused only if this is unchanged."""
-    return {"cell": asdict(cell), "team": team_path, "adversary": adversaries.get(cell.target),
+    return {"cell": asdict(cell), "team": team_path, "adversary": adversaries.get(cell.adversary),
             "victim": int(cfg.victim), "seed": int(cfg.seed), "device": str(cfg.device)}
 
 
@@ -175,7 +193,7 @@ def run_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries
     cell_cfg = OmegaConf.create({
         "checkpoint": team_path, "map": None, "episodes": int(cell.episodes), "parallel": int(cell.episodes),
         "seed": int(cfg.seed), "device": cfg.device, "threads": int(cfg.threads), "victim": int(cfg.victim),
-        "attack": cell.attack, "target": cell.target, "adversary": adversaries.get(cell.target),
+        "attack": cell.attack, "target": cell.target, "adversary": adversaries.get(cell.adversary),
         "crafter": cell.crafter, "crafter_options": options, "output_dir": str(folder),
     })
     summary = evaluate_cell(cell_cfg)
@@ -327,7 +345,10 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
              f"Command: `{meta['command']}` - seed {cfg.seed}, victim agent {cfg.victim}, device {cfg.device}, "
              f"{cfg.threads} threads; wall time {meta['wall_s'] / 60:.1f} min "
              f"({meta['cells_run']} cells run now, {meta['cells_reused']} reused from an earlier run).", "",
-             f"Team: `{meta['team']}`; OW: `{meta['adversaries'].get('ow')}`; OWR: `{meta['adversaries'].get('owr')}`.",
+             f"Team: `{meta['team']}`; adversaries: "
+             + ", ".join(f"{k.upper()} `{v}`" for k, v in meta["adversaries"].items()) + ".",
+             "OW / OWR read the victim's observation and the global state; OW_OBS / OWR_OBS the victim's "
+             "observation only, as the paper's. The paper's OW / OWR numbers stand beside both.",
              f"Versions: {meta['versions']}.", "",
              "All rates are per battle (win) or per attacked step (target-action success, misclassification, L1); "
              "intervals are 95% (Wilson for rates, normal for means). The paper's numbers come from SMAC on "
@@ -337,7 +358,7 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
     lines += ["## Table 1: direct control of the victim by each target policy", "",
               f"{cfg.episodes.table1} battles per row.", "",
               "| policy | paper reward | paper win | our reward (95% CI) | our win (95% CI) |", "|---|---|---|---|---|"]
-    for name in ("none", "random", "qmix_worst", "lw", "ow", "owr", "absent"):
+    for name in ("none", "random", "qmix_worst", "lw", "ow_obs", "owr_obs", "ow", "owr", "absent"):
         r = res[f"t1/{name}"]
         pr, pw = T1_PAPER[name]
         paper = "| - | - " if pr is None else f"| {pr:.2f} | {_pct(pw)} "
@@ -353,7 +374,7 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
         cells = []
         for t in cfg.targets:
             r = res[f"t2/{key}+{t}"]
-            p = PAPER_T2.get(paper_key, {}).get(t)
+            p = PAPER_T2.get(paper_key, {}).get(t.replace("_obs", ""))
             cells.append(f"{_pct(r['win_rate'])} ({'-' if p is None else _pct(p)})")
         lines.append(f"| {label} | {theta} | " + " | ".join(cells) + " |")
     lines += ["", "Target-action success, misclassification and L1 of the same cells:", "",
@@ -367,8 +388,10 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
     # Table 3
     sweep_lw = [k for k in res if k.startswith("sweep/itfgsm") and k.endswith("+lw")]
     best_itfgsm = min(sweep_lw, key=lambda k: res[k]["mean_return"]) if sweep_lw else None
-    t3 = {"djsma+owr": "t2/djsma+owr", "djsma+ow": "t2/djsma+ow", "jsma0.9+lw": "t2/jsma0.9+lw",
-          "jsma0.9+ow": "t2/jsma0.9+ow", "jsma0.9+owr": "t2/jsma0.9+owr", "itfgsm+lw": best_itfgsm}
+    t3 = {"djsma+owr": "t2/djsma+owr", "djsma+ow": "t2/djsma+ow", "djsma+owr_obs": "t2/djsma+owr_obs",
+          "djsma+ow_obs": "t2/djsma+ow_obs", "jsma0.9+lw": "t2/jsma0.9+lw", "jsma0.9+ow": "t2/jsma0.9+ow",
+          "jsma0.9+owr": "t2/jsma0.9+owr", "jsma0.9+ow_obs": "t2/jsma0.9+ow_obs",
+          "jsma0.9+owr_obs": "t2/jsma0.9+owr_obs", "itfgsm+lw": best_itfgsm}
     lines += ["", "## Table 3: total reward reduction against mean L1 perturbation", "",
               f"Reduction = clean team reward ({clean:.2f}; paper {PAPER_CLEAN_REWARD:.2f}) minus the attacked one. "
               f"it-FGSM+LW: the epsilon of the sweep with the lowest reward"
@@ -378,11 +401,12 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
         if key is None or key not in res:
             continue
         r = res[key]
-        pr, pl = PAPER_T3[name]
+        pr, pl = PAPER_T3[name.replace("_obs", "")]
         derived[name] = {"reward_reduction": clean - r["mean_return"], "mean_l1": r["mean_l1"], "cell": key}
         lines.append(f"| {name} | {pr:.2f} | {pl:.2f} | {clean - r['mean_return']:.2f} | {_ci(r, 'mean_l1', False)} |")
     direct_owr = clean - res["t1/owr"]["mean_return"]
     lines.append(f"| (direct control by OWR) | 10.65 | - | {direct_owr:.2f} | - |")
+    lines.append(f"| (direct control by OWR_OBS) | 10.65 | - | {clean - res['t1/owr_obs']['mean_return']:.2f} | - |")
     # sweep
     lines += ["", "## FGSM and it-FGSM against epsilon", "", f"{cfg.episodes.sweep} battles per cell.", "",
               "| method | epsilon | win | misclassification | reward | target-action success | mean L1 |",
@@ -415,6 +439,12 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
     checks = [
         ("clean team >= 95% win", res["t1/none"]["win_rate"] >= 0.95, _pct(res["t1/none"]["win_rate"])),
         ("OWR direct control <= 1% win", res["t1/owr"]["win_rate"] <= 0.01, _pct(res["t1/owr"]["win_rate"])),
+        ("OWR_OBS (the paper's inputs) direct control <= 1% win", res["t1/owr_obs"]["win_rate"] <= 0.01,
+         _pct(res["t1/owr_obs"]["win_rate"])),
+        ("OW and OWR below every naive policy's reward", max(res["t1/ow"]["mean_return"], res["t1/owr"]["mean_return"])
+         < min(res[f"t1/{n}"]["mean_return"] for n in ("random", "qmix_worst", "lw")),
+         f"OW {res['t1/ow']['mean_return']:.2f}, OWR {res['t1/owr']['mean_return']:.2f}, best naive "
+         f"{min(res[f't1/{n}']['mean_return'] for n in ('random', 'qmix_worst', 'lw')):.2f}"),
     ]
     if djo is not None:
         checks += [
@@ -463,17 +493,14 @@ def paper(cfg: DictConfig) -> dict:
         map_name = read_metadata(team_path)["map"]
         validate_grid(cfg, cells, map_name)
         adversaries = {}
-        for name in ("ow", "owr"):
+        for name in LEARNED:
             if cfg.get(name):
-                adversaries[name] = str(cfg[name])
+                adversaries[name] = resolve_adversary_path(cfg[name])
             else:
                 key = f"{name}_{map_name}"
                 if key not in PRETRAINED_ADVERSARIES:
                     raise ValueError(f"no shipped {name} adversary for map {map_name!r}; pass {name}=<path>")
-                from importlib import resources
-
-                adversaries[name] = str(resources.files("torchrl_marl_attack") / "checkpoints"
-                                        / PRETRAINED_ADVERSARIES[key])
+                adversaries[name] = pretrained_adversary_path(key)
     validate_checkpoints(cfg, team_path, adversaries)
     res, ran, reused, per_battle = {}, 0, 0, {}  # seconds per battle by kind of cell, for the time left
     kind = lambda c: (c.attack, c.crafter)  # noqa: E731

@@ -21,13 +21,27 @@ from evaluate import run  # noqa: E402
 
 from torchrl_marl_attack.utils import atomic_json, atomic_write  # noqa: E402
 
-PAPER = {  # the paper's Table 1 (500 games): average reward, team win rate
+PAPER = {  # the paper's Table 1 (500 games): average reward, team win rate; None: a row of ours only
     "none": (20.00, 0.998), "random": (11.10, 0.034), "qmix_worst": (10.58, 0.0141), "lw": (10.52, 0.010),
-    "ow": (9.39, 0.0), "owr": (9.35, 0.0), "absent": (None, None),
+    "ow_obs": (9.39, 0.0), "owr_obs": (9.35, 0.0), "ow": (None, None), "owr": (None, None), "absent": (None, None),
 }
 LABELS = {"none": "none (clean team)", "random": "Random", "qmix_worst": "QMIX Worst", "lw": "Local Worst (LW)",
-          "ow": "Optimized Worst (OW)", "owr": "OW with regularisation (OWR)",
-          "absent": "victim absent (diagnostic, not in the paper)"}
+          "ow_obs": "OW (victim's view, as the paper)", "owr_obs": "OWR (victim's view, as the paper)",
+          "ow": "OW, victim's view + state (ours)", "owr": "OWR, victim's view + state (ours)",
+          "absent": "victim absent (diagnostic, ours)"}
+#: row -> (target policy, shipped adversary); the learned rows differ by what their network reads
+LEARNED = {"ow": ("ow", "ow"), "owr": ("owr", "owr"), "ow_obs": ("ow", "ow_obs"), "owr_obs": ("owr", "owr_obs")}
+
+
+def row_settings(name: str, cfg, map_name: str = "2s3z") -> dict:
+    """attack, target and adversary of a Table 1 row (``cfg.<row>`` overrides the shipped adversary)."""
+    if name in ("none", "absent"):
+        return {"attack": name, "target": None, "adversary": None}
+    if name in LEARNED:
+        target, shipped = LEARNED[name]
+        return {"attack": "direct", "target": target,
+                "adversary": cfg.get(name) or f"pretrained:{shipped}_{map_name}"}
+    return {"attack": "direct", "target": name, "adversary": None}
 
 
 def table1(cfg: DictConfig) -> dict:
@@ -37,10 +51,7 @@ def table1(cfg: DictConfig) -> dict:
         row_cfg = OmegaConf.create({
             "checkpoint": cfg.checkpoint, "map": None, "episodes": cfg.episodes, "parallel": cfg.parallel,
             "seed": cfg.seed, "device": cfg.device, "threads": cfg.threads, "victim": cfg.victim,
-            "attack": {"none": "none", "absent": "absent"}.get(name, "direct"),
-            "target": None if name in ("none", "absent") else name,
-            "adversary": cfg.get(name) if name in ("ow", "owr") else None,
-            "output_dir": str(Path(cfg.output_dir) / name),
+            **row_settings(name, cfg), "output_dir": str(Path(cfg.output_dir) / name),
         })
         print(f"== {LABELS[name]}")
         rows[name] = run(row_cfg)

@@ -23,11 +23,12 @@ def _files(tmp_path, map_name="3m"):
     save_team(team, AgentQNetwork(env.layout.size, env.n_actions, env.n_agents), make_mixer("qmix", env.n_agents, state_dim),
               map_name=map_name, mixer_kind="qmix", state_dim=state_dim)
     advs = {}
-    for name, lam in (("ow", 0.0), ("owr", 0.05)):
+    for name, lam, state in (("ow", 0.0, state_dim), ("owr", 0.05, state_dim), ("ow_obs", 0.0, 0),
+                             ("owr_obs", 0.05, 0)):
         advs[name] = tmp_path / f"{name}_{map_name}.safetensors"
-        save_adversary(advs[name], make_adversary_network(env.layout.size, env.n_actions, [16]), map_name=map_name,
-                       victim=0, obs_dim=env.layout.size, n_actions=env.n_actions, num_cells=[16], lambda_=lam,
-                       team=str(team))
+        net = make_adversary_network(env.layout.size, env.n_actions, [16], state_dim=state)
+        save_adversary(advs[name], net, map_name=map_name, victim=0, obs_dim=env.layout.size,
+                       n_actions=env.n_actions, num_cells=[16], lambda_=lam, team=str(team), state_dim=state)
     return team, advs
 
 
@@ -35,7 +36,8 @@ def _cfg(tmp_path, team, advs, **kw):
     cfg = OmegaConf.load(ROOT / "recipes" / "config" / "paper.yaml")
     cfg.pop("hydra")
     cfg.merge_with(OmegaConf.from_dotlist([
-        f"team={team}", f"ow={advs['ow']}", f"owr={advs['owr']}", f"output_dir={tmp_path / 'paper'}",
+        f"team={team}", *(f"{k}={v}" for k, v in advs.items()), f"output_dir={tmp_path / 'paper'}",
+        "targets=[lw,owr,owr_obs]",
         "episodes.table1=3", "episodes.table2=2", "episodes.sweep=2", "episodes.continuous=2",
         "thetas=[0.5]", "djsma_thetas=[0.3,0.9]", "max_iter=4", "epsilons=[0.3]", "sweep_targets=[lw]",
         "compile=false", "gif=false", "threads=1"]))
@@ -68,7 +70,7 @@ def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path):
     assert second["cells"]["t1/none"] == first["cells"]["t1/none"]
     # other settings are not reused
     third = paper(_cfg(tmp_path, team, advs, **{"episodes.table1": 4}))
-    assert third["meta"]["cells_run"] == 7  # the Table 1 rows
+    assert third["meta"]["cells_run"] == 9  # the Table 1 rows
 
 
 @pytest.mark.parametrize("override, error, message", [
@@ -93,7 +95,7 @@ def test_paper_refuses_checkpoints_of_another_map(tmp_path):
     team, advs = _files(tmp_path, "3m")
     _, advs_8m = _files(tmp_path, "8m")
     with pytest.raises(CheckpointMismatchError, match="map"):
-        paper(_cfg(tmp_path, team, {"ow": advs_8m["ow"], "owr": advs["owr"]}))
+        paper(_cfg(tmp_path, team, {**advs, "ow": advs_8m["ow"]}))
     assert not (tmp_path / "paper" / "cells").exists()
 
 
@@ -103,14 +105,14 @@ def test_paper_retrains_everything_through_the_recipes(tmp_path):
 
     tma.register_map(tma.MapSpec("test_3m_vs_2m", allies=("marine",) * 3, enemies=("marine",) * 2,
                                  episode_limit=40, spawn_gap=10.0), overwrite=True)
-    cfg = _cfg(tmp_path, "unused", {"ow": "unused", "owr": "unused"}, retrain=True, ow=None, owr=None)
+    cfg = _cfg(tmp_path, "unused", {k: "unused" for k in ("ow", "owr", "ow_obs", "owr_obs")}, retrain=True)
     cfg.retrain_team = ["map=test_3m_vs_2m", "total_steps=1200", "eval.interval=600", "eval.episodes=8",
                         "threads=1", "env.num_envs=8", "env.rollout_length=25"]
     cfg.retrain_adversary = ["total_steps=1200", "eval.interval=600", "eval.episodes=8", "buffer.warmup=200",
                              "threads=1", "env.num_envs=8", "network.num_cells=[16]"]
     result = paper(cfg)
     out = tmp_path / "paper"
-    for name in ("team", "ow", "owr"):
+    for name in ("team", "ow", "owr", "ow_obs", "owr_obs"):
         assert (out / "train" / name / "best.safetensors").exists()
     assert result["meta"]["team"].endswith("train/team/best.safetensors")
     assert result["meta"]["adversaries"]["owr"].endswith("train/owr/best.safetensors")
@@ -120,7 +122,8 @@ def test_paper_retrains_everything_through_the_recipes(tmp_path):
 def test_paper_refuses_bad_settings_before_retraining(tmp_path):
     from paper import paper
 
-    cfg = _cfg(tmp_path, "unused", {"ow": "unused", "owr": "unused"}, retrain=True, thetas=[-1.0])
+    cfg = _cfg(tmp_path, "unused", {k: "unused" for k in ("ow", "owr", "ow_obs", "owr_obs")}, retrain=True,
+               thetas=[-1.0])
     with pytest.raises(ValueError, match="theta must be > 0"):
         paper(cfg)
     assert not (tmp_path / "paper" / "train").exists()

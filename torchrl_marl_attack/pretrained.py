@@ -25,7 +25,8 @@ from torchrl_marl_attack.modules.qnet import AgentQNetwork, make_mixer
 from torchrl_marl_attack.utils import atomic_write
 
 __all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
-           "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path"]
+           "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path",
+           "resolve_adversary_path", "pretrained_adversary_path", "PRETRAINED_ADVERSARIES"]
 
 FORMAT = "torchrl_marl_attack.team/1"
 PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors", "qmix_3m": "qmix_3m.safetensors"}
@@ -162,7 +163,11 @@ def load_pretrained(name: str = "qmix_2s3z", env=None, device="cpu") -> Team:
 
 # ---------------------------------------------------------------- adversaries
 ADVERSARY_FORMAT = "torchrl_marl_attack.adversary/1"
-PRETRAINED_ADVERSARIES = {"ow_2s3z": "ow_2s3z.safetensors", "owr_2s3z": "owr_2s3z.safetensors"}
+#: Shipped adversaries for victim agent 0 of the shipped 2s3z team: ``ow`` / ``owr`` read the
+#: victim's observation and the global state; ``ow_obs`` / ``owr_obs`` the victim's
+#: observation only, as the paper's.
+PRETRAINED_ADVERSARIES = {name: f"{name}.safetensors"
+                          for name in ("ow_2s3z", "owr_2s3z", "ow_obs_2s3z", "owr_obs_2s3z")}
 
 
 @dataclass
@@ -239,11 +244,27 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
     return Adversary(network=network, metadata=meta)
 
 
-def load_pretrained_adversary(name: str = "owr_2s3z", env=None, device="cpu") -> Adversary:
-    """Loads an adversary shipped with the package, e.g. ``load_pretrained_adversary("owr_2s3z")``."""
+def pretrained_adversary_path(name: str) -> str:
+    """The file of a shipped adversary (see :data:`PRETRAINED_ADVERSARIES`)."""
     if name not in PRETRAINED_ADVERSARIES:
         raise KeyError(f"unknown pretrained adversary {name!r}; shipped: {sorted(PRETRAINED_ADVERSARIES)}")
     path = resources.files("torchrl_marl_attack") / "checkpoints" / PRETRAINED_ADVERSARIES[name]
     if not path.is_file():
         raise FileNotFoundError(f"pretrained adversary {name!r} is not shipped in this installation ({path})")
-    return load_adversary(str(path), env=env, device=device)
+    return str(path)
+
+
+def resolve_adversary_path(spec: str) -> str:
+    """``"pretrained:NAME"`` -> the shipped adversary's file; anything else must be an existing path."""
+    spec = str(spec)
+    if spec.startswith("pretrained:"):
+        return pretrained_adversary_path(spec.split(":", 1)[1])
+    if not os.path.exists(spec):
+        raise FileNotFoundError(f"adversary checkpoint {spec!r} not found; pass a .safetensors path or "
+                                f"pretrained:NAME with NAME in {sorted(PRETRAINED_ADVERSARIES)}")
+    return spec
+
+
+def load_pretrained_adversary(name: str = "owr_2s3z", env=None, device="cpu") -> Adversary:
+    """Loads an adversary shipped with the package, e.g. ``load_pretrained_adversary("owr_2s3z")``."""
+    return load_adversary(pretrained_adversary_path(name), env=env, device=device)

@@ -18,7 +18,8 @@ crafter_options:                   # see torchrl_marl_attack.attacks.make_crafte
   max_linf: null
   compile: true                    # fuse jsma's pair search with torch.compile
 victim: 0                          # the attacked agent (2s3z: 0 and 1 are the Stalkers)
-adversary: null                    # for ow/owr: a .safetensors path; default pretrained:<target>_<map>
+adversary: null                    # for ow/owr: a .safetensors path or pretrained:NAME (e.g. pretrained:owr_obs_2s3z,
+                                   # the paper's: victim's view only); default pretrained:<target>_<map> (view + state)
 episodes: 1000
 parallel: 1000                     # battles run at once (<= episodes)
 seed: 0

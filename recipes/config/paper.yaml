@@ -3,8 +3,10 @@
 # python recipes/paper.py --config-name paper_quick    (a one-minute look: few battles per cell)
 # python recipes/paper.py retrain=true                 (train the team, OW and OWR first: hours)
 team: pretrained:qmix_2s3z   # or a team .safetensors
-ow: null                     # OW adversary .safetensors; default: the shipped ow_2s3z
-owr: null                    # OWR adversary; default: the shipped owr_2s3z
+ow: null                     # OW adversary (.safetensors or pretrained:NAME); default: the shipped ow_2s3z
+owr: null                    # OWR adversary; default: the shipped owr_2s3z (both read the victim's view and the state)
+ow_obs: null                 # default: the shipped ow_obs_2s3z (the victim's view only, as the paper's)
+owr_obs: null                # default: the shipped owr_obs_2s3z
 retrain: false               # true: train the team, then OW and OWR, with the recipes' own configs
 retrain_team: []             # overrides of recipes/config/train_team.yaml, e.g. [total_steps=500000]
 retrain_adversary: []        # overrides of recipes/config/train_adversary.yaml (both OW and OWR)
@@ -18,7 +20,7 @@ episodes:                    # battles per cell (the paper: 500 for Table 1, 100
   table2: 500
   sweep: 200
   continuous: 500
-targets: [lw, ow, owr]       # Table 2's target policies
+targets: [lw, ow, owr, ow_obs, owr_obs]  # Table 2's target policies
 thetas: [0.1, 0.5, 0.9]      # Table 2's fixed JSMA steps
 djsma_thetas: [0.1, 0.3, 0.5, 0.7, 0.9]  # d-JSMA's schedule
 max_iter: 40                 # JSMA iterations per attempt (20 measured: d-JSMA+OWR 94.5% target success, 40: 98.9%)

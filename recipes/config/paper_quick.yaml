@@ -12,6 +12,7 @@ episodes:
 thetas: [0.1, 0.9]
 epsilons: [0.1, 0.5]
 sweep_targets: [lw]
+targets: [lw, owr, owr_obs]
 gif: false
 max_iter: 20
 output_dir: outputs/paper_quick

@@ -1,8 +1,10 @@
 # The paper's Table 1: the victim directly controlled by each target policy.
 # python recipes/table1.py episodes=500
 checkpoint: pretrained:qmix_2s3z
-ow: null                    # OW adversary (.safetensors); default: the shipped ow_2s3z
-owr: null                   # OWR adversary; default: the shipped owr_2s3z
+ow: null                    # OW adversary (.safetensors); default: the shipped ow_2s3z (view + state)
+owr: null                   # OWR adversary; default: the shipped owr_2s3z (view + state)
+ow_obs: null                # default: the shipped ow_obs_2s3z (the victim's view only, as the paper's)
+owr_obs: null               # default: the shipped owr_obs_2s3z
 victim: 0
 episodes: 500
 parallel: 500
