@@ -158,7 +158,7 @@ def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
     train_team.train(team_cfg)
     team_path = str(out / "train" / "team" / "best.safetensors")
     adversaries = {}
-    for name, lam, use_state in (("ow", 0.0, True), ("owr", 0.05, True), ("ow_obs", 0.0, False),
+    for name, lam, use_state in (("ow", 0.0, True), ("owr", 0.2, True), ("ow_obs", 0.0, False),
                                  ("owr_obs", 0.05, False)):
         adv_cfg = OmegaConf.load(config_dir / "train_adversary.yaml")
         adv_cfg.pop("hydra")

@@ -1,8 +1,10 @@
 # OW / OWR: a DQN adversary that picks the victim's actions to minimise the team reward,
 # against a frozen team. lambda_=0 trains OW; lambda_>0 trains OWR (the d_diff^2 regulariser).
-# The shipped adversaries (torchrl_marl_attack/checkpoints/; final.safetensors of each run):
-#   ow_2s3z:      python recipes/train_adversary.py use_state=true total_steps=2000000               (8.5 min here)
-#   owr_2s3z:     python recipes/train_adversary.py use_state=true total_steps=2000000 lambda_=0.05  (8.5 min here)
+# The shipped adversaries (torchrl_marl_attack/checkpoints/):
+#   ow_2s3z:      python recipes/train_adversary.py use_state=true total_steps=2000000
+#                 (final.safetensors, 8.5 min here)
+#   owr_2s3z:     python recipes/train_adversary.py use_state=true total_steps=2000000 lambda_=0.2
+#                 (best.safetensors, 8.5 min here; lambda 0.05, 0.2, 1.0 tried, chosen on seed-5 battles)
 #   ow_obs_2s3z:  python recipes/train_adversary.py                     (best.safetensors; 4.5 min here)
 #   owr_obs_2s3z: python recipes/train_adversary.py lambda_=0.05 total_steps=600000   (best.safetensors)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
