@@ -24,6 +24,8 @@ Every setting is checked before the first battle.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import platform
 import sys
@@ -173,9 +175,20 @@ def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
     return team_path, adversaries
 
 
+@functools.lru_cache(maxsize=None)
+def file_digest(path: str | None) -> str | None:
+    """SHA-256 of a checkpoint: a retrained file at the same path invalidates the cells that used it."""
+    if path is None:
+        return None
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
 def signature(cfg: DictConfig, cell: Cell, team_path: str, adversaries: dict) -> dict:
     """What a finished cell's results depend on; a cell is reused only if this is unchanged."""
-    return {"cell": asdict(cell), "team": team_path, "adversary": adversaries.get(cell.adversary),
+    adversary = adversaries.get(cell.adversary)
+    return {"cell": asdict(cell), "team": team_path, "team_sha256": file_digest(team_path),
+            "adversary": adversary, "adversary_sha256": file_digest(adversary),
             "victim": int(cfg.victim), "seed": int(cfg.seed), "device": str(cfg.device)}
 
 
@@ -480,6 +493,7 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
 
 def paper(cfg: DictConfig) -> dict:
     start = time.perf_counter()
+    file_digest.cache_clear()  # checkpoints may have changed since an earlier call in this process
     torch.set_num_threads(int(cfg.threads))
     out = Path(cfg.output_dir)
     cells = grid(cfg)

@@ -71,6 +71,13 @@ def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path):
     # other settings are not reused
     third = paper(_cfg(tmp_path, team, advs, **{"episodes.table1": 4}))
     assert third["meta"]["cells_run"] == 9  # the Table 1 rows
+    # nor a checkpoint retrained in place: every cell that used the OWR_OBS adversary runs again
+    env = tma.make_env("3m", num_envs=1)
+    save_adversary(advs["owr_obs"], make_adversary_network(env.layout.size, env.n_actions, [16]), map_name="3m",
+                   victim=0, obs_dim=env.layout.size, n_actions=env.n_actions, num_cells=[16], lambda_=0.05,
+                   team=str(team))
+    fourth = paper(_cfg(tmp_path, team, advs, **{"episodes.table1": 4}))
+    assert fourth["meta"]["cells_run"] == 1 + 2  # t1/owr_obs, t2/jsma0.5+owr_obs, t2/djsma+owr_obs
 
 
 @pytest.mark.parametrize("override, error, message", [
