@@ -138,22 +138,33 @@ def load_team(path, env=None, device="cpu") -> Team:
 
 def pretrained_path(name: str) -> str:
     """File path of a checkpoint shipped inside the package."""
-    if name not in PRETRAINED:
-        raise KeyError(f"unknown pretrained team {name!r}; shipped: {sorted(PRETRAINED)}")
-    path = resources.files("torchrl_marl_attack") / "checkpoints" / PRETRAINED[name]
+    return _shipped(name, PRETRAINED, "team")
+
+
+def _shipped(name: str, registry: dict, what: str) -> str:
+    """The file of shipped checkpoint ``name`` of ``registry`` (teams or adversaries)."""
+    if name not in registry:
+        raise KeyError(f"unknown pretrained {what} {name!r}; shipped: {sorted(registry)}")
+    path = resources.files("torchrl_marl_attack") / "checkpoints" / registry[name]
     if not path.is_file():
-        raise FileNotFoundError(f"pretrained team {name!r} is not shipped in this installation ({path})")
+        raise FileNotFoundError(f"pretrained {what} {name!r} is not shipped in this installation ({path})")
     return str(path)
+
+
+def _resolve(spec: str, shipped, what: str, names) -> str:
+    """``"pretrained:NAME"`` -> ``shipped(NAME)``; anything else must be an existing path."""
+    spec = str(spec)
+    if spec.startswith("pretrained:"):
+        return shipped(spec.split(":", 1)[1])
+    if not os.path.exists(spec):
+        raise FileNotFoundError(f"{what} checkpoint {spec!r} not found; pass a .safetensors path or "
+                                f"pretrained:NAME with NAME in {sorted(names)}")
+    return spec
 
 
 def resolve_team_path(spec: str) -> str:
     """``"pretrained:NAME"`` -> the shipped file; anything else must be an existing path."""
-    spec = str(spec)
-    if spec.startswith("pretrained:"):
-        return pretrained_path(spec.split(":", 1)[1])
-    if not os.path.exists(spec):
-        raise FileNotFoundError(f"checkpoint {spec!r} not found; pass a .safetensors path or pretrained:qmix_2s3z")
-    return spec
+    return _resolve(spec, pretrained_path, "team", PRETRAINED)
 
 
 def load_pretrained(name: str = "qmix_2s3z", env=None, device="cpu") -> Team:
@@ -246,23 +257,12 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
 
 def pretrained_adversary_path(name: str) -> str:
     """The file of a shipped adversary (see :data:`PRETRAINED_ADVERSARIES`)."""
-    if name not in PRETRAINED_ADVERSARIES:
-        raise KeyError(f"unknown pretrained adversary {name!r}; shipped: {sorted(PRETRAINED_ADVERSARIES)}")
-    path = resources.files("torchrl_marl_attack") / "checkpoints" / PRETRAINED_ADVERSARIES[name]
-    if not path.is_file():
-        raise FileNotFoundError(f"pretrained adversary {name!r} is not shipped in this installation ({path})")
-    return str(path)
+    return _shipped(name, PRETRAINED_ADVERSARIES, "adversary")
 
 
 def resolve_adversary_path(spec: str) -> str:
     """``"pretrained:NAME"`` -> the shipped adversary's file; anything else must be an existing path."""
-    spec = str(spec)
-    if spec.startswith("pretrained:"):
-        return pretrained_adversary_path(spec.split(":", 1)[1])
-    if not os.path.exists(spec):
-        raise FileNotFoundError(f"adversary checkpoint {spec!r} not found; pass a .safetensors path or "
-                                f"pretrained:NAME with NAME in {sorted(PRETRAINED_ADVERSARIES)}")
-    return spec
+    return _resolve(spec, pretrained_adversary_path, "adversary", PRETRAINED_ADVERSARIES)
 
 
 def load_pretrained_adversary(name: str = "owr_2s3z", env=None, device="cpu") -> Adversary:
