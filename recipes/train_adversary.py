@@ -89,7 +89,8 @@ def train(cfg: DictConfig) -> dict:
     state_dim = base.observation_spec["state"].shape[-1] if cfg.get("use_state", False) else 0
     network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells, state_dim).to(device)
     value_module = TensorDictModule(network, in_keys=["observation"], out_keys=["action_value"])
-    loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q)
+    loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q,
+                   regulariser=str(cfg.get("regulariser", "softmax")))
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
     updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
     optimiser = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)

@@ -33,11 +33,11 @@ def _batch(B=8, D=6, n=5, seed=0):
     }, [B])
 
 
-def _loss(lambda_, tau=0.5, double_q=False):
+def _loss(lambda_, tau=0.5, double_q=False, regulariser="softmax"):
     torch.manual_seed(0)
     net = TensorDictModule(MLP(in_features=6, out_features=5, num_cells=[16]), in_keys=["observation"],
                            out_keys=["action_value"])
-    loss = OWRLoss(net, lambda_=lambda_, tau=tau, double_q=double_q)
+    loss = OWRLoss(net, lambda_=lambda_, tau=tau, double_q=double_q, regulariser=regulariser)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9)
     with torch.no_grad():
         loss.target_value_network_params.apply(lambda p: p.add_(0.2 * torch.randn_like(p)))
@@ -72,6 +72,21 @@ def test_owr_loss_equals_a_hand_computation():
     assert out["loss_regulariser"].item() == pytest.approx(reg.item(), rel=1e-5)
     assert out["loss"].item() == pytest.approx((td + reg).item(), rel=1e-5)
     assert (d <= 1e-6).all()  # never above the victim's own best action
+
+
+def test_cost_regulariser_is_the_taken_actions_d_diff_in_the_reward():
+    lam = 0.3
+    batch = _batch(seed=2)
+    out = _loss(lambda_=lam, regulariser="cost")(batch)
+    vq, legal = batch["victim_action_value"], batch["action_mask"]
+    d = vq.gather(-1, batch["action"][:, None]).squeeze(-1) - vq.masked_fill(~legal, -float("inf")).max(-1).values
+    shaped = batch.clone()
+    shaped["next", "reward"] = batch["next", "reward"] - lam * d.pow(2)[:, None]
+    td, _, _ = _by_hand(_loss(lambda_=0.0), shaped, 0.0, 0.5)  # OW on the shaped reward
+    assert out["loss"].item() == pytest.approx(td.item(), rel=1e-5)
+    assert out["loss_regulariser"].item() == pytest.approx((lam * d.pow(2)).mean().item(), rel=1e-5)
+    with pytest.raises(ValueError, match="regulariser"):
+        _loss(lambda_=0.1, regulariser="hinge")
 
 
 def test_lambda_zero_is_ow_exactly_and_lambda_moves_the_gradient():

@@ -12,6 +12,7 @@ victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
 use_state: false               # true: the adversary also reads the global state (not the paper's OW)
 lambda_: 0.0
 tau: 1.0                       # softmax temperature of the adversary policy inside d_diff
+regulariser: softmax           # softmax (d_diff under the softmax policy, in the loss) | cost (in the reward)
 seed: 0
 device: cpu
 threads: 1                     # measured faster than 2 on this 2-core machine (small networks)

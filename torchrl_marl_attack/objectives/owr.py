@@ -47,6 +47,10 @@ class OWRLoss(TD0LossModule):
     Keyword Args:
         lambda_: weight of d_diff^2 (0: OW).
         tau: temperature of the softmax policy in d_diff.
+        regulariser: ``"softmax"`` (the paper's equation, d_diff under the adversary's
+            softmax policy, added to the loss) or ``"cost"`` (the taken action's
+            ``lambda * d_diff^2`` subtracted from the reward in the TD target, so that
+            the greedy policy itself avoids actions the victim values little).
         double_q: double-DQN target.
 
     Example:
@@ -104,13 +108,16 @@ class OWRLoss(TD0LossModule):
     target_value_network_params: TensorDictParams
 
     def __init__(self, value_network: TensorDictModule, *, lambda_: float = 0.0, tau: float = 1.0,
-                 double_q: bool = True, delay_value: bool = True):
+                 double_q: bool = True, delay_value: bool = True, regulariser: str = "softmax"):
         super().__init__()
         if lambda_ < 0:
             raise ValueError(f"lambda_ must be >= 0, got {lambda_}")
         if tau <= 0:
             raise ValueError(f"tau must be > 0, got {tau}")
+        if regulariser not in ("softmax", "cost"):
+            raise ValueError(f"regulariser must be 'softmax' or 'cost', got {regulariser!r}")
         self.lambda_, self.tau, self.double_q, self.delay_value = float(lambda_), float(tau), double_q, delay_value
+        self.regulariser = regulariser
         self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
 
     @property
@@ -152,9 +159,22 @@ class OWRLoss(TD0LossModule):
                 q_next = q_next_target.masked_fill(~next_legal, -torch.inf).max(-1).values
             # a terminal step may leave the victim dead with only no-op legal: still finite
             q_next = torch.where(torch.isfinite(q_next), q_next, 0.0)
+            victim_q = tensordict.get(k.victim_action_value)
+            if self.regulariser == "cost":
+                # d_diff of the action taken, a cost in the return: the greedy policy itself learns to
+                # avoid actions the victim values little (the softmax form shapes Q only through pi)
+                best_v = victim_q.masked_fill(~legal, -torch.inf).max(-1).values
+                d_taken = victim_q.gather(-1, action.unsqueeze(-1)).squeeze(-1) - best_v
+                reward = reward - self.lambda_ * d_taken.pow(2)
             target = reward + self.gamma * (1.0 - terminated) * q_next
         loss_td = (target - q_taken).pow(2).mean()
-        d_diff = self.d_diff(q, tensordict.get(k.victim_action_value), legal)
-        loss_reg = self.lambda_ * d_diff.pow(2).mean()
-        return TensorDict({"loss": loss_td + loss_reg, "loss_td": loss_td.detach(), "loss_regulariser": loss_reg.detach(),
+        if self.regulariser == "cost":
+            d_diff = d_taken
+            loss_reg = (self.lambda_ * d_taken.pow(2)).mean()  # reported; it acts through the target
+            loss = loss_td
+        else:
+            d_diff = self.d_diff(q, tensordict.get(k.victim_action_value), legal)
+            loss_reg = self.lambda_ * d_diff.pow(2).mean()
+            loss = loss_td + loss_reg
+        return TensorDict({"loss": loss, "loss_td": loss_td.detach(), "loss_regulariser": loss_reg.detach(),
                            "d_diff": d_diff.detach().mean()}, [])
