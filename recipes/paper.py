@@ -160,12 +160,15 @@ def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
     train_team.train(team_cfg)
     team_path = str(out / "train" / "team" / "best.safetensors")
     adversaries = {}
-    for name, lam, use_state in (("ow", 0.0, True), ("owr", 0.2, True), ("ow_obs", 0.0, False),
-                                 ("owr_obs", 0.05, False)):
+    # the shipped adversaries' settings (recipes/config/train_adversary.yaml says how each was made)
+    for name, lam, use_state, regulariser in (("ow", 0.0, True, "softmax"), ("owr", 0.02, True, "cost"),
+                                              ("ow_obs", 0.0, False, "softmax"), ("owr_obs", 0.05, False, "softmax")):
         adv_cfg = OmegaConf.load(config_dir / "train_adversary.yaml")
         adv_cfg.pop("hydra")
         adv_cfg.team, adv_cfg.lambda_, adv_cfg.victim = team_path, lam, int(cfg.victim)
-        adv_cfg.use_state = use_state
+        adv_cfg.use_state, adv_cfg.regulariser = use_state, regulariser
+        if use_state:
+            adv_cfg.total_steps = 2_000_000
         adv_cfg.seed, adv_cfg.device = int(cfg.seed), cfg.device
         adv_cfg.merge_with(OmegaConf.from_dotlist(list(cfg.get("retrain_adversary", []))))
         adv_cfg.output_dir = str(out / "train" / name)
