@@ -72,8 +72,8 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     rows = run(args.map, args.battles, args.seed, args.device)
     print(f"\n{args.map}: {args.battles} battles per policy, seed {args.seed}, device {args.device}\n")
-    print(f"| policy | win rate (95% CI) | mean return (95% CI) | timeouts | mean length | wall |")
-    print(f"|---|---|---|---|---|---|")
+    print("| policy | win rate (95% CI) | mean return (95% CI) | timeouts | mean length | wall |")
+    print("|---|---|---|---|---|---|")
     for name, r in rows.items():
         lo, hi = r["win_rate_ci95"]
         rlo, rhi = r["mean_return_ci95"]

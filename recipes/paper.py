@@ -356,7 +356,7 @@ def _ci(r, key, pct=True):
 
 def report(cfg, res, meta, out) -> tuple[str, dict]:
     clean = res["t1/none"]["mean_return"]
-    lines = [f"# Two-step attack on one agent of a QMIX 2s3z team: our reproduction", "",
+    lines = ["# Two-step attack on one agent of a QMIX 2s3z team: our reproduction", "",
              f"Command: `{meta['command']}` - seed {cfg.seed}, victim agent {cfg.victim}, device {cfg.device}, "
              f"{cfg.threads} threads; wall time {meta['wall_s'] / 60:.1f} min "
              f"({meta['cells_run']} cells run now, {meta['cells_reused']} reused from an earlier run).", "",
