@@ -148,9 +148,12 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
     active = torch.ones(n, dtype=torch.bool, device=device)
     steps: dict[str, list] = {}
     td: TensorDictBase = env.reset()
+    attacked_policy = None  # whether the policy writes attack entries, known after its first call
     while True:
         td = policy(td)
-        if ("attack", "attacked") in td.keys(True):
+        if attacked_policy is None:
+            attacked_policy = ("attack", "attacked") in td.keys(True)
+        if attacked_policy:
             # record the attack's per-step measures, for battles still running
             attacked = td.get(("attack", "attacked")).reshape(n) & active
             rows = attacked.nonzero().squeeze(1)
