@@ -203,7 +203,7 @@ def run_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries
         return json.loads(results.read_text()), False
     options = {"continuous_only": False, "theta": 0.5, "thetas": [0.1, 0.3, 0.5, 0.7, 0.9], "epsilon": 0.5,
                "step_size": 0.05, "max_iter": None, "max_l0": None, "max_l1": None, "max_linf": None,
-               "compile": False}
+               "compile": False, "on_failure": "keep"}
     options.update(cell.options)
     cell_cfg = OmegaConf.create({
         "checkpoint": team_path, "map": None, "episodes": int(cell.episodes), "parallel": int(cell.episodes),

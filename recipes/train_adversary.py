@@ -94,6 +94,16 @@ def train(cfg: DictConfig) -> dict:
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
     updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
     optimiser = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    lr_end = cfg.optim.get("lr_end")
+    if lr_end is not None and not 0 <= float(lr_end) <= float(cfg.optim.lr):
+        raise ValueError(f"optim.lr_end={lr_end} must lie in [0, optim.lr={cfg.optim.lr}] (or null for a constant lr)")
+
+    def learning_rate(at_step: int) -> float:
+        """Constant, or linear from ``optim.lr`` to ``optim.lr_end`` over ``total_steps`` (a function of
+        the env step only, so a resumed run follows the same schedule)."""
+        if lr_end is None:
+            return float(cfg.optim.lr)
+        return float(cfg.optim.lr) + (float(lr_end) - float(cfg.optim.lr)) * min(at_step / int(cfg.total_steps), 1.0)
 
     team_policy = make_team_policy(team.qnet)
     target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents,
@@ -159,6 +169,8 @@ def train(cfg: DictConfig) -> dict:
         exploration.step(batch.numel())
         buffer.extend(transitions(batch, cfg.victim, bool(state_dim)))
         if len(buffer) >= cfg.buffer.warmup:
+            for group in optimiser.param_groups:
+                group["lr"] = learning_rate(step)
             for _ in range(cfg.buffer.updates_per_batch):
                 out_td = loss(buffer.sample().to(device))
                 optimiser.zero_grad()
@@ -170,6 +182,7 @@ def train(cfg: DictConfig) -> dict:
             for k in ("loss", "loss_td", "loss_regulariser", "d_diff"):
                 logger.log_scalar(f"train/{k}", out_td[k].item(), step=step)
             logger.log_scalar("train/epsilon", float(exploration.eps), step=step)
+            logger.log_scalar("train/lr", optimiser.param_groups[0]["lr"], step=step)
         collector.update_policy_weights_()
         if step >= next_eval or step >= cfg.total_steps:
             next_eval += cfg.eval.interval

@@ -5,6 +5,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from torchrl_marl_attack.attacks import make_crafter
 from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, DynamicJSMA, ItFGSM, best_pair, legal_argmax, pair_saliency
 
 D, N_ACT = 12, 5
@@ -143,3 +144,27 @@ def test_bad_crafter_arguments():
         ItFGSM(epsilon=-1.0)
     with pytest.raises(ValueError, match="increase"):
         DynamicJSMA(thetas=(0.5, 0.1))
+
+
+@pytest.mark.parametrize("name", ["itfgsm", "jsma", "djsma"])
+def test_on_failure_clean_sends_the_clean_input_where_the_target_was_missed(name):
+    net, x, target, mask = _setup(3, n=64)
+    legal = _legal(3, target)
+    q = lambda z, index: net(z)  # noqa: E731
+    keep = CRAFTERS[name](feature_mask=mask)(x, target, q, legal)
+    clean = CRAFTERS[name](feature_mask=mask, on_failure="clean")(x, target, q, legal)
+    assert (~keep.success).any() and keep.success.any()  # the setting has both outcomes
+    assert torch.equal(clean.success, keep.success)  # the search itself is unchanged
+    assert torch.equal(clean.x[keep.success], keep.x[keep.success])
+    assert torch.equal(clean.x[~keep.success], x[~keep.success])
+    assert (clean.l1[~keep.success] == 0).all() and (clean.l0[~keep.success] == 0).all()
+    assert clean.l1.mean() < keep.l1.mean()
+
+
+def test_on_failure_is_refused_where_it_has_no_meaning():
+    with pytest.raises(ValueError, match="on_failure must be one of"):
+        JSMA(theta=0.5, on_failure="drop")
+    with pytest.raises(ValueError, match="untargeted"):
+        FGSM(epsilon=0.1, on_failure="clean")
+    with pytest.raises(ValueError, match="untargeted"):
+        make_crafter("fgsm", on_failure="clean")

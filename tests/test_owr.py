@@ -187,3 +187,15 @@ def test_short_ow_training_lowers_the_team_reward_below_random(tmp_path):
     clean = evaluate(tenv, make_direct_control_policy(team, None)).summary()["mean_return"]
     random_reward, ow_reward = reward("random"), reward("ow", adversary)
     assert ow_reward < random_reward < clean
+
+
+def test_adversary_recipe_refuses_a_learning_rate_end_above_its_start(tmp_path):
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from train_adversary import train as train_adversary
+
+    cfg = OmegaConf.load(ROOT / "recipes" / "config" / "train_adversary.yaml")
+    cfg.pop("hydra")
+    cfg.merge_with(OmegaConf.from_dotlist(["optim.lr_end=0.01", f"output_dir={tmp_path}", "env.num_envs=2"]))
+    with pytest.raises(ValueError, match="lr_end"):
+        train_adversary(cfg)
+    assert not (tmp_path / "last.pt").exists()

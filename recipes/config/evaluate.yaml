@@ -17,6 +17,7 @@ crafter_options:                   # see torchrl_marl_attack.attacks.make_crafte
   max_l1: null
   max_linf: null
   compile: true                    # fuse jsma's pair search with torch.compile
+  on_failure: keep                 # itfgsm/jsma/djsma where the target is not reached: keep (send the last attempt) | clean (send the clean observation)
 victim: 0                          # the attacked agent (2s3z: 0 and 1 are the Stalkers)
 adversary: null                    # for ow/owr: a .safetensors path or pretrained:NAME (e.g. pretrained:owr_obs_2s3z,
                                    # the paper's: victim's view only); default pretrained:<target>_<map> (view + state)

@@ -25,6 +25,7 @@ network:
   num_cells: [128, 128]
 optim:
   lr: 0.0005
+  lr_end: null                 # null: constant lr; a number: linear decay to it over total_steps
   grad_clip: 10.0
 buffer:
   transitions: 200000

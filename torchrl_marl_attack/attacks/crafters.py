@@ -273,11 +273,21 @@ class Crafter(torch.nn.Module):
         feature_mask: [D] bool, the features the attack may change (None: all).
         bounds: the valid range of every feature.
         max_l0, max_l1, max_linf: optional budgets on ``x - x_clean``; never exceeded.
+        on_failure: what a targeted crafter returns where it did not reach the target:
+            ``"keep"`` (default) its last perturbed input, ``"clean"`` the clean input
+            (the attacker, who can check the victim's choice, spends no budget on a
+            perturbation that does not buy the target).
     """
 
+    ON_FAILURE = ("keep", "clean")
+
     def __init__(self, feature_mask: torch.Tensor | None = None, bounds: tuple[float, float] = (-1.0, 1.0),
-                 max_l0: int | None = None, max_l1: float | None = None, max_linf: float | None = None):
+                 max_l0: int | None = None, max_l1: float | None = None, max_linf: float | None = None,
+                 on_failure: str = "keep"):
         super().__init__()
+        if on_failure not in self.ON_FAILURE:
+            raise ValueError(f"on_failure must be one of {list(self.ON_FAILURE)}, got {on_failure!r}")
+        self.on_failure = on_failure
         lo, hi = bounds
         if not lo < hi:
             raise ValueError(f"bounds must be (low, high) with low < high, got {bounds}")
@@ -302,8 +312,9 @@ class Crafter(torch.nn.Module):
             x_new = torch.minimum(torch.maximum(x_new, x0 - self.max_linf), x0 + self.max_linf)
         return x_new.clamp(*self.bounds)
 
-    @staticmethod
-    def _result(x, x0, success, iterations) -> CraftResult:
+    def _result(self, x, x0, success, iterations) -> CraftResult:
+        if self.on_failure == "clean":
+            x = torch.where(success.unsqueeze(-1), x, x0)
         delta = x - x0
         return CraftResult(x=x, success=success, l0=(delta != 0).sum(-1), l1=delta.abs().sum(-1),
                            linf=delta.abs().amax(-1), iterations=iterations)
@@ -345,6 +356,8 @@ class FGSM(Crafter):
     """
 
     def __init__(self, epsilon: float = 0.1, **kwargs):
+        if kwargs.get("on_failure", "keep") != "keep":
+            raise ValueError("FGSM is untargeted: it has no target to fail, so on_failure must stay 'keep'")
         super().__init__(**kwargs)
         if epsilon < 0:
             raise ValueError(f"epsilon must be >= 0, got {epsilon}")

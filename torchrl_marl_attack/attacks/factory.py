@@ -64,7 +64,7 @@ CRAFTERS = ("fgsm", "itfgsm", "jsma", "djsma")
 def make_crafter(name: str, layout=None, continuous_only: bool = False, theta: float = 0.5,
                  thetas=(0.1, 0.3, 0.5, 0.7, 0.9), epsilon: float = 0.5, step_size: float = 0.05,
                  max_iter: int | None = None, max_l0: int | None = None, max_l1: float | None = None,
-                 max_linf: float | None = None, compile: bool = False):
+                 max_linf: float | None = None, compile: bool = False, on_failure: str = "keep"):
     """The crafter ``name`` with its options; every check before any battle.
 
     Args:
@@ -78,6 +78,8 @@ def make_crafter(name: str, layout=None, continuous_only: bool = False, theta: f
             epsilon and step size).
         max_l0, max_l1, max_linf: optional budgets, never exceeded.
         compile: fuse JSMA's pair search with ``torch.compile``.
+        on_failure: ``keep`` (send the last attempt where the target was not reached)
+            or ``clean`` (send the clean observation there); targeted crafters only.
     """
     name = str(name).lower()
     if name not in CRAFTERS:
@@ -89,7 +91,11 @@ def make_crafter(name: str, layout=None, continuous_only: bool = False, theta: f
         feature_mask = layout.continuous_mask()
     common = dict(feature_mask=feature_mask, max_l0=max_l0, max_l1=max_l1, max_linf=max_linf)
     if name == "fgsm":
+        if on_failure != "keep":
+            raise ValueError(f"fgsm is untargeted, so on_failure={on_failure!r} has no meaning; "
+                             "use on_failure=keep or a targeted crafter (itfgsm, jsma, djsma)")
         return FGSM(epsilon=epsilon, **common)
+    common["on_failure"] = on_failure
     if name == "itfgsm":
         return ItFGSM(epsilon=epsilon, step_size=step_size, max_iter=max_iter, **common)
     jsma_iter = 20 if max_iter is None else max_iter
