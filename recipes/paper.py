@@ -91,7 +91,8 @@ def grid(cfg: DictConfig) -> list[Cell]:
         row = row_settings(name, {})
         cells.append(Cell(f"t1/{name}", row["attack"], e.table1, target=row["target"],
                           adversary=name if name in LEARNED else None))
-    jsma = dict(max_iter=int(cfg.max_iter), compile=bool(cfg.compile))
+    on_failure = str(cfg.get("on_failure", "keep"))
+    jsma = dict(max_iter=int(cfg.max_iter), compile=bool(cfg.compile), on_failure=on_failure)
     dthetas = [float(t) for t in cfg.djsma_thetas]
     for label in cfg.targets:
         target, adversary = target_of(label)
@@ -107,7 +108,8 @@ def grid(cfg: DictConfig) -> list[Cell]:
         for label in cfg.sweep_targets:
             target, adversary = target_of(label)
             cells.append(Cell(f"sweep/itfgsm{float(eps)}+{label}", "perturb", e.sweep, target, "itfgsm",
-                              dict(epsilon=float(eps), step_size=float(cfg.itfgsm_step)), adversary))
+                              dict(epsilon=float(eps), step_size=float(cfg.itfgsm_step), on_failure=on_failure),
+                              adversary))
     return cells
 
 
@@ -380,7 +382,11 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
         lines.append(f"| {T1_LABELS[name]} {paper}| {_ci(r, 'mean_return', False)} | {_ci(r, 'win_rate')} |")
     # Table 2
     lines += ["", "## Table 2: team win rate under JSMA (fixed theta) and d-JSMA", "",
-              f"{cfg.episodes.table2} battles per cell; ours (paper).", "",
+              f"{cfg.episodes.table2} battles per cell; ours (paper). JSMA: at most {cfg.max_iter} iterations; "
+              f"d-JSMA: thetas {list(cfg.djsma_thetas)} tried in turn from the clean view, {cfg.max_iter} iterations "
+              f"each. Where a targeted crafter misses the target it sends "
+              + ("the clean view (on_failure=clean: no budget spent on a miss)."
+                 if str(cfg.get("on_failure", "keep")) == "clean" else "its last attempt (on_failure=keep)."), "",
               "| method | theta | " + " | ".join(t.upper() for t in cfg.targets) + " |",
               "|---|---|" + "---|" * len(cfg.targets)]
     rows = [(f"jsma{float(t)}", "JSMA", f"{float(t)}", f"jsma {float(t)}") for t in cfg.thetas]
@@ -552,7 +558,7 @@ def paper(cfg: DictConfig) -> dict:
                                     "crafter": "djsma", "victim": int(cfg.victim), "seed": int(cfg.seed),
                                     "device": cfg.device, "crafter_options": {
                                         "thetas": [float(t) for t in cfg.djsma_thetas], "max_iter": int(cfg.max_iter),
-                                        "compile": bool(cfg.compile)}})
+                                        "compile": bool(cfg.compile), "on_failure": str(cfg.get("on_failure", "keep"))}})
         gif_env = tma.make_env(map_name, num_envs=1)
         clean_policy = build_attack(OmegaConf.create({"attack": "none"}), team, gif_env)
         # the same start, clean and attacked: the first of 16 seeded battles the clean team wins

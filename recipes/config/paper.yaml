@@ -22,8 +22,9 @@ episodes:                    # battles per cell (the paper: 500 for Table 1, 100
   continuous: 500
 targets: [lw, ow, owr, ow_obs, owr_obs]  # Table 2's target policies
 thetas: [0.1, 0.5, 0.9]      # Table 2's fixed JSMA steps
-djsma_thetas: [0.1, 0.3, 0.5, 0.7, 0.9]  # d-JSMA's schedule
-max_iter: 40                 # JSMA iterations per attempt (20 measured: d-JSMA+OWR 94.5% target success, 40: 98.9%)
+djsma_thetas: [0.1, 0.3, 0.5, 0.7, 0.9, 1.2, 1.6, 2.0]  # d-JSMA's schedule (features lie in [-1, 1])
+on_failure: clean            # targeted crafters (it-FGSM, JSMA, d-JSMA) send the clean view where they missed the target
+max_iter: 40                 # JSMA iterations per attempt (per theta for d-JSMA)
 epsilons: [0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0]  # the FGSM / it-FGSM sweep
 itfgsm_step: 0.05
 sweep_targets: [lw, ow]      # it-FGSM's targets in the sweep (FGSM is untargeted)
