@@ -3,9 +3,10 @@
 # The shipped adversaries (torchrl_marl_attack/checkpoints/):
 #   ow_2s3z:      python recipes/train_adversary.py use_state=true total_steps=2000000
 #                 (final.safetensors, 8.5 min here)
-#   owr_2s3z:     python recipes/train_adversary.py use_state=true total_steps=2000000 regulariser=cost lambda_=0.02
-#                 (best.safetensors, ~9 min here; chosen on seed-5 battles among softmax lambda 0.05/0.2/1.0
-#                 and cost lambda 0.02/0.1, by the two-step attack's reward)
+#   owr_2s3z:     python recipes/train_adversary.py use_state=true total_steps=4000000 regulariser=cost lambda_=0.02
+#                   optim.lr_end=0.00005 eval.episodes=512
+#                 (best.safetensors, 21 min here beside a second run; chosen on seed-5 battles among softmax
+#                 lambda 0.05/0.2/1.0 and cost lambda 0.02/0.1 (2M steps, constant lr) and this run's best/final)
 #   ow_obs_2s3z:  python recipes/train_adversary.py                     (best.safetensors; 4.5 min here)
 #   owr_obs_2s3z: python recipes/train_adversary.py lambda_=0.05 total_steps=600000   (best.safetensors)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
