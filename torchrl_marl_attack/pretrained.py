@@ -29,7 +29,7 @@ __all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "C
            "resolve_adversary_path", "pretrained_adversary_path", "PRETRAINED_ADVERSARIES"]
 
 FORMAT = "torchrl_marl_attack.team/1"
-PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors", "qmix_3m": "qmix_3m.safetensors"}
+PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors"}  # the shipped teams
 
 
 class CheckpointMismatchError(ValueError):
