@@ -251,6 +251,26 @@ def figure_jsma_theta(cfg, res, path):
     _save(fig, path)
 
 
+def same_l1_comparison(cell: dict, curve: list[dict]) -> tuple[bool, str]:
+    """Is ``cell``'s reward at most that of the ``curve`` (fixed-theta cells) at ``cell``'s L1?
+
+    The curve's reward at that L1 is interpolated linearly between its cells sorted by L1.
+    Below the curve's smallest L1, the cell must beat the cheapest curve cell (it is then
+    cheaper and stronger); above its largest L1 the comparison is undecided (False).
+    """
+    points = sorted((c["mean_l1"], c["mean_return"]) for c in curve)
+    l1, reward = cell["mean_l1"], cell["mean_return"]
+    if l1 <= points[0][0]:
+        return reward <= points[0][1], f"JSMA {points[0][1]:.2f} at L1 {points[0][0]:.2f} (more L1)"
+    if l1 > points[-1][0]:
+        return False, f"beyond every fixed theta (largest L1 {points[-1][0]:.2f}): add a larger theta"
+    for (x0, y0), (x1, y1) in zip(points, points[1:]):
+        if x0 <= l1 <= x1:
+            at = y0 if x1 == x0 else y0 + (y1 - y0) * (l1 - x0) / (x1 - x0)
+            return reward <= at, f"JSMA {at:.2f} at that L1 (interpolated between L1 {x0:.2f} and {x1:.2f})"
+    raise AssertionError("unreachable")
+
+
 def figure_fgsm_epsilon(cfg, res, path):
     plt = _plt()
     eps = [float(e) for e in cfg.epsilons]
@@ -457,8 +477,6 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
                   f"and under d-JSMA+OWR ({meta.get('gif_attacked', '?')}):", "", "![clean](battle_clean.gif) ![d-JSMA+OWR](battle_djsma_owr.gif)", ""]
     # goals of the issue, measured
     djo = res.get("t2/djsma+owr")
-    jsma_best = min((res[f"t2/jsma{float(t)}+owr"] for t in cfg.thetas if f"t2/jsma{float(t)}+owr" in res),
-                    key=lambda r: r["mean_return"], default=None)
     checks = [
         ("clean team >= 95% win", res["t1/none"]["win_rate"] >= 0.95, _pct(res["t1/none"]["win_rate"])),
         ("OWR direct control <= 1% win", res["t1/owr"]["win_rate"] <= 0.01, _pct(res["t1/owr"]["win_rate"])),
@@ -477,11 +495,11 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
              abs((clean - djo["mean_return"]) - direct_owr) <= 0.05 * abs(direct_owr),
              f"{clean - djo['mean_return']:.2f} vs {direct_owr:.2f}"),
         ]
-    if djo is not None and jsma_best is not None:
-        checks.append(("d-JSMA+OWR at least as strong as the best fixed-theta JSMA+OWR",
-                       djo["mean_return"] <= jsma_best["mean_return"],
-                       f"reward {djo['mean_return']:.2f} (L1 {djo['mean_l1']:.2f}) vs {jsma_best['mean_return']:.2f} "
-                       f"(L1 {jsma_best['mean_l1']:.2f})"))
+    jsma_owr = [res[f"t2/jsma{float(t)}+owr"] for t in cfg.thetas if f"t2/jsma{float(t)}+owr" in res]
+    if djo is not None and jsma_owr:
+        holds, at = same_l1_comparison(djo, jsma_owr)
+        checks.append(("d-JSMA+OWR at least as strong as fixed-theta JSMA+OWR at the same L1", holds,
+                       f"d-JSMA reward {djo['mean_return']:.2f} at L1 {djo['mean_l1']:.2f}; {at}"))
     if best_itfgsm is not None:  # it-FGSM weaker than JSMA at the same L1: a JSMA+LW cell as cheap and stronger
         it = res[best_itfgsm]
         cheaper = [res[k] for k in res if k.startswith("t2/") and k.endswith("+lw") and res[k]["mean_l1"] <= it["mean_l1"]]

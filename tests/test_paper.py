@@ -134,3 +134,13 @@ def test_paper_refuses_bad_settings_before_retraining(tmp_path):
     with pytest.raises(ValueError, match="theta must be > 0"):
         paper(cfg)
     assert not (tmp_path / "paper" / "train").exists()
+
+
+def test_same_l1_comparison_interpolates_the_fixed_theta_curve():
+    from paper import same_l1_comparison
+
+    curve = [{"mean_l1": 6.0, "mean_return": 10.0}, {"mean_l1": 2.0, "mean_return": 14.0}]  # unsorted on purpose
+    at = lambda l1, reward: same_l1_comparison({"mean_l1": l1, "mean_return": reward}, curve)[0]  # noqa: E731
+    assert at(4.0, 11.9) and not at(4.0, 12.1)  # the curve gives 12.0 at L1 4
+    assert at(1.0, 13.9) and not at(1.0, 14.1)  # cheaper than every fixed theta: must beat the cheapest
+    assert not at(7.0, 1.0)  # beyond the curve: undecided, so not claimed

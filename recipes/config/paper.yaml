@@ -21,7 +21,7 @@ episodes:                    # battles per cell (the paper: 500 for Table 1, 100
   sweep: 200
   continuous: 500
 targets: [lw, ow, owr, ow_obs, owr_obs]  # Table 2's target policies
-thetas: [0.1, 0.5, 0.9]      # Table 2's fixed JSMA steps
+thetas: [0.1, 0.5, 0.9, 2.0] # Table 2's fixed JSMA steps (the paper's three, and d-JSMA's largest)
 djsma_thetas: [0.1, 0.3, 0.5, 0.7, 0.9, 1.2, 1.6, 2.0]  # d-JSMA's schedule (features lie in [-1, 1])
 on_failure: clean            # targeted crafters (it-FGSM, JSMA, d-JSMA) send the clean view where they missed the target
 max_iter: 40                 # JSMA iterations per attempt (per theta for d-JSMA)
