@@ -198,13 +198,22 @@ def signature(cfg: DictConfig, cell: Cell, team_path: str, adversaries: dict) ->
             "victim": int(cfg.victim), "seed": int(cfg.seed), "device": str(cfg.device)}
 
 
+def finished_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries: dict) -> dict | None:
+    """The summary of a cell already finished with the same settings, else None."""
+    folder = out / "cells" / cell.key
+    done, results = folder / "cell.json", folder / "results.json"
+    if done.exists() and results.exists() and json.loads(done.read_text()) == signature(cfg, cell, team_path, adversaries):
+        return json.loads(results.read_text())
+    return None
+
+
 def run_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries: dict) -> tuple[dict, bool]:
     """The cell's summary (and whether it was computed now): reused when finished with the same settings."""
     folder = out / "cells" / cell.key
     sig = signature(cfg, cell, team_path, adversaries)
-    done, results = folder / "cell.json", folder / "results.json"
-    if done.exists() and results.exists() and json.loads(done.read_text()) == sig:
-        return json.loads(results.read_text()), False
+    reused = finished_cell(cfg, cell, out, team_path, adversaries)
+    if reused is not None:
+        return reused, False
     options = {"continuous_only": False, "theta": 0.5, "thetas": [0.1, 0.3, 0.5, 0.7, 0.9], "epsilon": 0.5,
                "step_size": 0.05, "max_iter": None, "max_l0": None, "max_l1": None, "max_linf": None,
                "compile": False, "on_failure": "keep"}
@@ -216,7 +225,7 @@ def run_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries
         "crafter": cell.crafter, "crafter_options": options, "output_dir": str(folder),
     })
     summary = evaluate_cell(cell_cfg)
-    atomic_json(sig, done)  # after results.json: a kill in between reruns the cell
+    atomic_json(sig, folder / "cell.json")  # after results.json: a kill in between reruns the cell
     return summary, True
 
 
@@ -378,14 +387,26 @@ def _ci(r, key, pct=True):
     return f"{f(r[key])} ({f(lo)}-{f(hi)})"
 
 
+def shown_path(path: str) -> str:
+    """A checkpoint as a reader can pass it again: ``pretrained:NAME`` if shipped, else relative to here."""
+    p = Path(path).resolve()
+    shipped = (Path(tma.__file__).resolve().parent / "checkpoints")
+    if p.parent == shipped:
+        return f"pretrained:{p.stem}"
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def report(cfg, res, meta, out) -> tuple[str, dict]:
     clean = res["t1/none"]["mean_return"]
     lines = ["# Two-step attack on one agent of a QMIX 2s3z team: our reproduction", "",
              f"Command: `{meta['command']}` - seed {cfg.seed}, victim agent {cfg.victim}, device {cfg.device}, "
              f"{cfg.threads} threads; wall time {meta['wall_s'] / 60:.1f} min "
              f"({meta['cells_run']} cells run now, {meta['cells_reused']} reused from an earlier run).", "",
-             f"Team: `{meta['team']}`; adversaries: "
-             + ", ".join(f"{k.upper()} `{v}`" for k, v in meta["adversaries"].items()) + ".",
+             f"Team: `{shown_path(meta['team'])}`; adversaries: "
+             + ", ".join(f"{k.upper()} `{shown_path(v)}`" for k, v in meta["adversaries"].items()) + ".",
              "OW / OWR read the victim's observation and the global state; OW_OBS / OWR_OBS the victim's "
              "observation only, as the paper's. The paper's OW / OWR numbers stand beside both.",
              f"Versions: {meta['versions']}.", "",
@@ -546,6 +567,7 @@ def paper(cfg: DictConfig) -> dict:
     validate_checkpoints(cfg, team_path, adversaries)
     res, ran, reused, per_battle = {}, 0, 0, {}  # seconds per battle by kind of cell, for the time left
     kind = lambda c: (c.attack, c.crafter)  # noqa: E731
+    todo = {c.key for c in cells if finished_cell(cfg, c, out, team_path, adversaries) is None}  # the rest is reused
     for k, cell in enumerate(cells, 1):
         t0 = time.perf_counter()
         summary, fresh = run_cell(cfg, cell, out, team_path, adversaries)
@@ -555,7 +577,7 @@ def paper(cfg: DictConfig) -> dict:
             per_battle.setdefault(kind(cell), []).append((time.perf_counter() - t0) / max(1, cell.episodes))
         known = {kd: sum(v) / len(v) for kd, v in per_battle.items()}
         guess = max(known.values(), default=0.0)  # a kind not seen yet: as slow as the slowest so far
-        left = sum(c.episodes * known.get(kind(c), guess) for c in cells[k:])
+        left = sum(c.episodes * known.get(kind(c), guess) for c in cells[k:] if c.key in todo)
         print(f"[{k}/{len(cells)}] {cell.key}: {'done' if fresh else 'reused'} ({cell.episodes} battles, "
               f"win {summary['win_rate']:.1%}, reward {summary['mean_return']:.2f}); "
               f"elapsed {(time.perf_counter() - start) / 60:.1f} min, about {left / 60:.1f} min left", flush=True)

@@ -46,7 +46,7 @@ def _cfg(tmp_path, team, advs, **kw):
     return cfg
 
 
-def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path):
+def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path, capsys):
     from paper import paper
 
     team, advs = _files(tmp_path)
@@ -65,7 +65,10 @@ def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path):
     assert not list(out.rglob("*.tmp"))
     # a second run reuses everything; a cell without its completion mark runs again
     (out / "cells" / "t2" / "jsma0.5+lw" / "cell.json").unlink()
+    capsys.readouterr()
     second = paper(cfg)
+    progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[")]
+    assert "about 0.0 min left" in progress[-1] and "about 0.0 min left" in progress[-2]  # reused cells cost nothing
     assert second["meta"]["cells_run"] == 1 and second["meta"]["cells_reused"] == n_cells - 1
     assert second["cells"]["t1/none"] == first["cells"]["t1/none"]
     # other settings are not reused
@@ -144,3 +147,13 @@ def test_same_l1_comparison_interpolates_the_fixed_theta_curve():
     assert at(4.0, 11.9) and not at(4.0, 12.1)  # the curve gives 12.0 at L1 4
     assert at(1.0, 13.9) and not at(1.0, 14.1)  # cheaper than every fixed theta: must beat the cheapest
     assert not at(7.0, 1.0)  # beyond the curve: undecided, so not claimed
+
+
+def test_the_report_names_shipped_checkpoints_as_a_reader_passes_them():
+    from paper import shown_path
+
+    from torchrl_marl_attack.pretrained import pretrained_adversary_path, pretrained_path
+
+    assert shown_path(pretrained_path("qmix_2s3z")) == "pretrained:qmix_2s3z"
+    assert shown_path(pretrained_adversary_path("owr_2s3z")) == "pretrained:owr_2s3z"
+    assert shown_path(str(Path.cwd() / "outputs" / "x.safetensors")) == str(Path("outputs") / "x.safetensors")
