@@ -164,14 +164,14 @@ def retrain(cfg: DictConfig, out: Path) -> tuple[str, dict]:
     adversaries = {}
     # the shipped adversaries' settings (recipes/config/train_adversary.yaml says how each was made)
     for name, lam, use_state, regulariser in (("ow", 0.0, True, "softmax"), ("owr", 0.02, True, "cost"),
-                                              ("ow_obs", 0.0, False, "softmax"), ("owr_obs", 0.05, False, "softmax")):
+                                              ("ow_obs", 0.0, False, "softmax"), ("owr_obs", 0.02, False, "cost")):
         adv_cfg = OmegaConf.load(config_dir / "train_adversary.yaml")
         adv_cfg.pop("hydra")
         adv_cfg.team, adv_cfg.lambda_, adv_cfg.victim = team_path, lam, int(cfg.victim)
         adv_cfg.use_state, adv_cfg.regulariser = use_state, regulariser
-        adv_cfg.total_steps = 2_000_000 if use_state else 600_000 if name == "owr_obs" else adv_cfg.total_steps
-        if name == "owr":  # 4M steps with a decaying learning rate (see train_adversary.yaml)
-            adv_cfg.total_steps, adv_cfg.optim.lr_end, adv_cfg.eval.episodes = 4_000_000, 0.00005, 512
+        adv_cfg.total_steps = 4_000_000 if name == "owr" else 2_000_000
+        if name != "ow":  # a learning rate decaying to a tenth (see train_adversary.yaml)
+            adv_cfg.optim.lr_end, adv_cfg.eval.episodes = 0.00005, 512
         adv_cfg.seed, adv_cfg.device = int(cfg.seed), cfg.device
         adv_cfg.merge_with(OmegaConf.from_dotlist(list(cfg.get("retrain_adversary", []))))
         adv_cfg.output_dir = str(out / "train" / name)

@@ -7,8 +7,11 @@
 #                   optim.lr_end=0.00005 eval.episodes=512
 #                 (best.safetensors, 21 min here beside a second run; chosen on seed-5 battles among softmax
 #                 lambda 0.05/0.2/1.0 and cost lambda 0.02/0.1 (2M steps, constant lr) and this run's best/final)
-#   ow_obs_2s3z:  python recipes/train_adversary.py                     (best.safetensors; 4.5 min here)
-#   owr_obs_2s3z: python recipes/train_adversary.py lambda_=0.05 total_steps=600000   (best.safetensors)
+#   ow_obs_2s3z:  python recipes/train_adversary.py total_steps=2000000 optim.lr_end=0.00005 eval.episodes=512
+#                 (best.safetensors, 9 min here beside a second run)
+#   owr_obs_2s3z: python recipes/train_adversary.py total_steps=2000000 regulariser=cost lambda_=0.02
+#                   optim.lr_end=0.00005 eval.episodes=512   (best.safetensors, 9 min here beside a second run)
+#   (the _obs ones chosen against the earlier constant-lr ones on seed-5 battles)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
 victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
 use_state: false               # true: the adversary also reads the global state (not the paper's OW)
