@@ -10,6 +10,7 @@ episodes:
   sweep: 20
   continuous: 20
 thetas: [0.1, 0.9]
+djsma_thetas: [0.1, 0.5, 0.9, 2.0]  # a shorter d-JSMA schedule than the full run's
 epsilons: [0.1, 0.5]
 sweep_targets: [lw]
 targets: [lw, owr, owr_obs]
