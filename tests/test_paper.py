@@ -128,6 +128,14 @@ def test_paper_retrains_everything_through_the_recipes(tmp_path):
     assert result["meta"]["adversaries"]["owr"].endswith("train/owr/best.safetensors")
     assert (out / "REPORT.md").exists()
 
+    def learning_rates(name):
+        rows = (out / "train" / name / "adversary" / "scalars" / "train" / "lr.csv").read_text().split()
+        return [float(row.split(",")[1]) for row in rows]
+
+    assert len(set(learning_rates("ow"))) == 1  # the shipped OW's constant learning rate
+    owr = learning_rates("owr")  # the shipped OWR's: linear decay toward optim.lr_end
+    assert owr == sorted(owr, reverse=True) and owr[-1] < owr[0]
+
 
 def test_paper_refuses_bad_settings_before_retraining(tmp_path):
     from paper import paper
