@@ -198,11 +198,10 @@ def signature(cfg: DictConfig, cell: Cell, team_path: str, adversaries: dict) ->
             "victim": int(cfg.victim), "seed": int(cfg.seed), "device": str(cfg.device)}
 
 
-def finished_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries: dict) -> dict | None:
-    """The summary of a cell already finished with the same settings, else None."""
-    folder = out / "cells" / cell.key
+def finished_cell(folder: Path, sig: dict) -> dict | None:
+    """The summary of the cell in ``folder`` if it finished with signature ``sig``, else None."""
     done, results = folder / "cell.json", folder / "results.json"
-    if done.exists() and results.exists() and json.loads(done.read_text()) == signature(cfg, cell, team_path, adversaries):
+    if done.exists() and results.exists() and json.loads(done.read_text()) == sig:
         return json.loads(results.read_text())
     return None
 
@@ -211,7 +210,7 @@ def run_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries
     """The cell's summary (and whether it was computed now): reused when finished with the same settings."""
     folder = out / "cells" / cell.key
     sig = signature(cfg, cell, team_path, adversaries)
-    reused = finished_cell(cfg, cell, out, team_path, adversaries)
+    reused = finished_cell(folder, sig)
     if reused is not None:
         return reused, False
     options = {"continuous_only": False, "theta": 0.5, "thetas": [0.1, 0.3, 0.5, 0.7, 0.9], "epsilon": 0.5,
@@ -567,7 +566,8 @@ def paper(cfg: DictConfig) -> dict:
     validate_checkpoints(cfg, team_path, adversaries)
     res, ran, reused, per_battle = {}, 0, 0, {}  # seconds per battle by kind of cell, for the time left
     kind = lambda c: (c.attack, c.crafter)  # noqa: E731
-    todo = {c.key for c in cells if finished_cell(cfg, c, out, team_path, adversaries) is None}  # the rest is reused
+    todo = {c.key for c in cells  # the rest is reused
+            if finished_cell(out / "cells" / c.key, signature(cfg, c, team_path, adversaries)) is None}
     for k, cell in enumerate(cells, 1):
         t0 = time.perf_counter()
         summary, fresh = run_cell(cfg, cell, out, team_path, adversaries)

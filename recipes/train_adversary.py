@@ -42,19 +42,15 @@ from torchrl_marl_attack.pretrained import load_team, make_adversary_network, re
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
-def transitions(batch: TensorDict, victim: int, use_state: bool = False) -> TensorDict:
+def transitions(batch: TensorDict, target: LearnedTarget) -> TensorDict:
     """The victim's single-agent transitions out of a collector batch [N, L] -> [N * L].
 
-    ``observation`` is what the adversary reads: the victim's observation, and the
-    global state after it with ``use_state``.
+    ``observation`` is what the adversary reads (``target.adversary_input``: the
+    victim's observation, and the global state after it for a state-aware adversary).
     """
-    v = victim
+    v = target.victim
     nxt = batch.get("next")
-
-    def view(td):
-        obs = td.get(("agents", "observation"))[..., v, :]
-        return torch.cat([obs, td.get("state")], dim=-1) if use_state else obs
-
+    view = target.adversary_input
     return TensorDict({
         "observation": view(batch),
         "action": batch.get(TARGET_KEY),
@@ -167,7 +163,7 @@ def train(cfg: DictConfig) -> dict:
     for batch in collector:
         step += batch.numel()
         exploration.step(batch.numel())
-        buffer.extend(transitions(batch, cfg.victim, bool(state_dim)))
+        buffer.extend(transitions(batch, target))
         if len(buffer) >= cfg.buffer.warmup:
             for group in optimiser.param_groups:
                 group["lr"] = learning_rate(step)
