@@ -221,3 +221,43 @@ def test_a_finished_battle_earns_nothing_more():
     assert b.won[0].item()
     after = b.step(actions(b))
     assert after["reward"].item() == 0.0 and after["terminated"].item()
+
+
+@pytest.mark.parametrize("enemy_ai, expected", [("nearest", 0), ("focus", 1), ("sticky", 0)])
+def test_focus_ai_attacks_the_weakest_in_range(enemy_ai, expected):
+    b = Battle("2s3z", batch_size=1, config=BattleConfig(enemy_ai=enemy_ai))
+    enemy = b.n_agents
+    isolate(b, {enemy: (15.0, 16.0), 0: (12.0, 16.0), 1: (10.0, 16.0)})  # both in range, 0 nearer
+    b.shield[0, 1], b.health[0, 1] = 0.0, 10.0  # 1 weaker
+    b.step(actions(b))
+    assert b.ai_target[0, enemy].item() == expected
+
+
+@pytest.mark.parametrize("enemy_ai, expected", [("nearest", 1), ("focus", 1), ("sticky", 0)])
+def test_scripted_ai_retargets_each_step_unless_sticky(enemy_ai, expected):
+    b = Battle("2s3z", batch_size=1, config=BattleConfig(enemy_ai=enemy_ai))
+    enemy = b.n_agents  # enemy 0, a Stalker
+    isolate(b, {enemy: (15.0, 16.0), 0: (10.5, 16.0), 1: (2.0, 2.0)})
+    b.step(actions(b))
+    assert b.ai_target[0, enemy].item() == 0
+    b.pos[0, 1] = torch.tensor([13.0, 16.0])  # ally 1 comes nearer, weaker; ally 0 stays in range
+    b.shield[0, 1], b.health[0, 1] = 0.0, 10.0
+    b.step(actions(b))
+    assert b.ai_target[0, enemy].item() == expected
+
+
+def test_scripted_ai_chases_its_target_out_of_range_while_in_sight():
+    b = Battle("2s3z", batch_size=1, config=BattleConfig(enemy_ai="focus"))
+    enemy = b.n_agents
+    isolate(b, {enemy: (15.0, 16.0), 0: (10.5, 16.0)})
+    b.step(actions(b))
+    b.pos[0, 0] = torch.tensor([7.5, 16.0])  # 7.5 away: out of shooting range (6), in sight (9)
+    x = b.pos[0, enemy, 0].item()
+    b.step(actions(b))
+    assert b.ai_target[0, enemy].item() == 0
+    assert b.pos[0, enemy, 0].item() < x  # walking toward it
+
+
+def test_unknown_enemy_ai_is_refused():
+    with pytest.raises(ValueError, match="enemy_ai must be one of"):
+        BattleConfig(enemy_ai="smart")

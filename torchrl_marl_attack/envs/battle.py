@@ -23,9 +23,13 @@ collide softly (overlaps are relaxed once per step, so crowds can still squeeze)
 the field is an open rectangle, attacks land at once (no projectile travel), and when
 several hits arrive in one step the shield absorbs them first as a whole.
 
-The scripted AI plays like the game's built-in one: it moves toward the other side,
-acquires the nearest visible enemy and keeps that target while it lives and stays in
-sight.
+The scripted AI moves toward the other side and attacks an opponent in range. Which
+one (``BattleConfig.enemy_ai``): ``"sticky"`` (the default, and the battle of every
+shipped checkpoint) acquires the nearest and keeps it while it lives and stays in
+sight; ``"nearest"`` re-chooses the nearest every step, as SMAC describes the game's
+AI; ``"focus"`` the weakest by health plus shield, every step, so that its fire
+converges. The two re-choosing AIs chase their last target while nobody is in range.
+The README ("The scripted enemy") measures what each does to a trained team.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ import torch
 from torchrl_marl_attack.envs.maps import MapSpec, get_map
 from torchrl_marl_attack.envs.units import get_unit_type
 
-__all__ = ["Battle", "BattleConfig", "ACTION_NAMES", "GAME_LOOPS_PER_STEP"]
+__all__ = ["Battle", "BattleConfig", "ACTION_NAMES", "ENEMY_AIS", "GAME_LOOPS_PER_STEP"]
 
 GAME_LOOPS_PER_STEP = 8
 GAME_LOOPS_PER_SECOND = 22.4
@@ -47,6 +51,8 @@ NO_OP, STOP, MOVE_NORTH, MOVE_SOUTH, MOVE_EAST, MOVE_WEST = range(6)
 N_ACTIONS_NO_ATTACK = 6
 ACTION_NAMES = ("no-op", "stop", "move north", "move south", "move east", "move west")
 _REACH_SLACK = 0.01
+#: the scripted AI's targeting rules, see :class:`BattleConfig`
+ENEMY_AIS = ("focus", "nearest", "sticky")
 _MOVE_DIRECTIONS = ((0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0))  # N, S, E, W
 
 
@@ -67,6 +73,10 @@ class BattleConfig:
             for calibration); their actions are then ignored.
         absent_agents: allies that start every battle dead (a diagnostic: how well
             does the rest of the team do without them?).
+        enemy_ai: how the scripted AI picks its target among the opponents in range,
+            every step: ``"sticky"`` (default: keep the target while it lives and
+            stays in sight), ``"nearest"``, or ``"focus"`` (the weakest by health plus
+            shield, the nearer on a tie).
     """
 
     sight_range: float = 9.0
@@ -77,6 +87,11 @@ class BattleConfig:
     reward_scale_rate: float = 20.0
     scripted_allies: bool = False
     absent_agents: tuple[int, ...] = ()
+    enemy_ai: str = "sticky"
+
+    def __post_init__(self):
+        if self.enemy_ai not in ENEMY_AIS:
+            raise ValueError(f"enemy_ai must be one of {ENEMY_AIS}, got {self.enemy_ai!r}")
 
 
 class Battle:
@@ -428,23 +443,32 @@ class Battle:
         return target, move, hold
 
     def _scripted_orders(self, dist: torch.Tensor):
-        """The built-in AI for every unit: move toward the other side, attack, keep targeting.
+        """The built-in AI for every unit: move toward the other side, attack, chase.
 
-        Keeps its target while it lives and stays within sight; otherwise acquires
-        the nearest visible opponent; with none in sight walks toward the nearest
-        live opponent.
+        Attacks the weakest (``"focus"``) or nearest (``"nearest"``) opponent within
+        shooting range; with none in range chases its last target while it lives and
+        stays in sight, else walks toward the nearest live opponent. ``"sticky"``
+        keeps the last target even when another opponent is in range.
         """
         cfg = self.config
         live_opponent = self.opponents & self.alive[:, None, :]  # [B, U, U]
-        visible = live_opponent & (dist < cfg.sight_range)
         # acquire within the range an agent's attack action has, so that the AI
         # and the agents engage on equal terms
         acquirable = live_opponent & (dist <= cfg.shoot_range)
+        if cfg.enemy_ai == "focus":  # the weakest (health + shield) in range, the nearer on a tie
+            score = (self.health + self.shield)[:, None, :] + 1e-3 * dist
+        else:
+            score = dist
+        best_val, best = torch.where(acquirable, score, torch.inf).min(-1)
+        target = torch.where(torch.isfinite(best_val), best, -1)
+        # an attack order persists: a live target still in sight is chased when nobody
+        # is in range ("focus", "nearest"), or kept whatever else is in range ("sticky")
+        visible = live_opponent & (dist < cfg.sight_range)
         current = self.ai_target
-        safe = current.clamp(min=0)
-        keep = (current >= 0) & visible.gather(2, safe[..., None]).squeeze(-1)
-        nearest_val, nearest = torch.where(acquirable, dist, torch.inf).min(-1)
-        target = torch.where(keep, current, torch.where(torch.isfinite(nearest_val), nearest, -1))
+        keep = (current >= 0) & visible.gather(2, current.clamp(min=0)[..., None]).squeeze(-1)
+        if cfg.enemy_ai != "sticky":
+            keep = keep & (target < 0)
+        target = torch.where(keep, current, target)
         target = torch.where(self.alive, target, -1)
         self.ai_target = target
         # with nobody in sight, walk toward the nearest live opponent (the game's AI

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from pettingzoo import ParallelEnv
 
-from torchrl_marl_attack.envs.battle import ACTION_NAMES, N_ACTIONS_NO_ATTACK, NO_OP, STOP, Battle
+from torchrl_marl_attack.envs.battle import ACTION_NAMES, N_ACTIONS_NO_ATTACK, NO_OP, STOP, Battle, BattleConfig
 from torchrl_marl_attack.envs.maps import MapSpec
 from torchrl_marl_attack.envs.observations import ObservationLayout, global_state, observe, state_size
 
@@ -56,6 +56,8 @@ class CombatParallelEnv(ParallelEnv):
             ``ValueError``; ``"stop"``: it is replaced by *stop* and flagged in
             ``infos[agent]["illegal_action"]``. Unknown agents and actions outside
             ``0..n_actions-1`` raise in both modes.
+        enemy_ai: the scripted AI's targeting (``"sticky"``, ``"nearest"``, ``"focus"``),
+            see :class:`~torchrl_marl_attack.envs.BattleConfig`.
 
     Agents absent from the action dict are fed no-op (action 0), which for a live
     unit means it issues no order this step. An agent that is already dead may be
@@ -86,6 +88,7 @@ class CombatParallelEnv(ParallelEnv):
         agent_id_obs: bool = True,
         render_mode: str | None = None,
         illegal_action: str = "raise",
+        enemy_ai: str = "sticky",
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} is not supported; supported render modes: "
@@ -96,7 +99,7 @@ class CombatParallelEnv(ParallelEnv):
         self.illegal_action = illegal_action
         self.last_action_obs = last_action_obs
         self.agent_id_obs = agent_id_obs
-        self.battle = Battle(map_name, batch_size=1, device="cpu", seed=seed)
+        self.battle = Battle(map_name, batch_size=1, device="cpu", seed=seed, config=BattleConfig(enemy_ai=enemy_ai))
         self.map = self.battle.map
         self.layout = ObservationLayout.for_battle(self.battle, last_action_obs, agent_id_obs)
         self.n_actions = self.battle.n_actions

@@ -75,6 +75,8 @@ class CombatScenario(BaseScenario):
         last_action_obs: append the agent's last action one-hot (default True).
         agent_id_obs: append the agent id one-hot (default True).
         scripted_allies: the allies follow the scripted AI too (mirror match).
+        absent_agents: allies that start every battle dead (diagnostic).
+        enemy_ai: the scripted AI's targeting, ``"sticky"`` (default), ``"nearest"`` or ``"focus"``.
         seed: seed of the battle's start-position generator.
     """
 
@@ -83,14 +85,15 @@ class CombatScenario(BaseScenario):
         self.last_action_obs = kwargs.pop("last_action_obs", True)
         self.agent_id_obs = kwargs.pop("agent_id_obs", True)
         config = BattleConfig(scripted_allies=kwargs.pop("scripted_allies", False),
-                              absent_agents=tuple(kwargs.pop("absent_agents", ())))
+                              absent_agents=tuple(kwargs.pop("absent_agents", ())),
+                              enemy_ai=kwargs.pop("enemy_ai", "sticky"))
         seed = kwargs.pop("seed", None)
         if seed is None:
             # inside VMAS's seeded RNG context, so vmas.make_env(seed=...) is reproducible
             seed = int(torch.randint(0, 2**62, (1,)))
         if kwargs:
             raise TypeError(f"CombatScenario got unknown arguments {sorted(kwargs)}; valid: "
-                            "map_name, last_action_obs, agent_id_obs, scripted_allies, seed")
+                            "map_name, last_action_obs, agent_id_obs, scripted_allies, absent_agents, enemy_ai, seed")
         self.battle = Battle(map_name, batch_size=batch_dim, device=device, config=config, seed=seed)
         b = self.battle
         self.layout = ObservationLayout.for_battle(b, self.last_action_obs, self.agent_id_obs)

@@ -70,6 +70,9 @@ class CombatEnv(EnvBase):
             illegal one (one device synchronisation per step).
         absent_agents: allies that start every battle dead (diagnostic: the team
             without them; see ``recipes/table1.py``).
+        enemy_ai: the scripted AI's targeting: ``"sticky"`` (default: keep a target
+            while it is in sight), ``"nearest"`` or ``"focus"`` (the nearest or the
+            weakest in range, each step); see :class:`~torchrl_marl_attack.envs.BattleConfig`.
 
     Example:
         >>> from torchrl_marl_attack import make_env
@@ -94,6 +97,7 @@ class CombatEnv(EnvBase):
         scripted_allies: bool = False,
         validate_actions: bool = True,
         absent_agents: tuple[int, ...] = (),
+        enemy_ai: str = "sticky",
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
@@ -113,6 +117,7 @@ class CombatEnv(EnvBase):
             agent_id_obs=agent_id_obs,
             scripted_allies=scripted_allies,
             absent_agents=tuple(absent_agents),
+            enemy_ai=enemy_ai,
             seed=seed,
         )
         self.scenario: CombatScenario = self.vmas_env.scenario
