@@ -44,6 +44,7 @@ from torchrl_marl_attack.pretrained import (
     read_metadata,
     resolve_adversary_path,
     resolve_team_path,
+    trained_enemy_ai,
 )
 from torchrl_marl_attack.utils import atomic_json
 
@@ -91,10 +92,13 @@ def run(cfg: DictConfig) -> dict:
         raise ValueError(f"episodes must be >= 1, got {cfg.episodes}")
     torch.set_num_threads(int(cfg.threads))
     path = resolve_team_path(cfg.checkpoint)
-    map_name = cfg.map or read_metadata(path)["map"]
+    team_meta = read_metadata(path)
+    map_name = cfg.map or team_meta["map"]
+    enemy_ai = cfg.get("enemy_ai") or trained_enemy_ai(team_meta)
     parallel = min(int(cfg.parallel), int(cfg.episodes))
     absent = (int(cfg.victim),) if str(cfg.get("attack")) == "absent" else ()
-    env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed, absent_agents=absent)
+    env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed, absent_agents=absent,
+                       enemy_ai=enemy_ai)
     team = load_team(path, env=env, device=cfg.device)  # refuses a checkpoint of another map
     policy = build_attack(cfg, team, env)
     start = time.perf_counter()
@@ -106,7 +110,7 @@ def run(cfg: DictConfig) -> dict:
         counts = torch.histc(l1[l1 < L1_HIST_MAX], bins=len(edges) - 1, min=0, max=L1_HIST_MAX)
         summary["l1_histogram"] = {"edges": edges.tolist(), "counts": counts.long().tolist(),
                                    "above": int((l1 >= L1_HIST_MAX).sum())}
-    summary.update(checkpoint=str(cfg.checkpoint), map=map_name, seed=int(cfg.seed), device=str(cfg.device),
+    summary.update(checkpoint=str(cfg.checkpoint), map=map_name, enemy_ai=enemy_ai, seed=int(cfg.seed), device=str(cfg.device),
                    attack=str(cfg.get("attack", "none")), target=cfg.get("target"), victim=int(cfg.get("victim", 0)),
                    crafter=cfg.get("crafter") if str(cfg.get("attack")) == "perturb" else None,
                    crafter_options=OmegaConf.to_container(cfg.crafter_options, resolve=True)

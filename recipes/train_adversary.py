@@ -38,7 +38,8 @@ from torchrl_marl_attack.attacks import TARGET_KEY, VICTIM_MASK_KEY, DirectContr
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.objectives import OWRLoss
-from torchrl_marl_attack.pretrained import load_team, make_adversary_network, read_metadata, resolve_team_path, save_adversary
+from torchrl_marl_attack.pretrained import (load_team, make_adversary_network, read_metadata, resolve_team_path,
+                                            save_adversary, trained_enemy_ai)
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
@@ -72,9 +73,11 @@ def train(cfg: DictConfig) -> dict:
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     team_path = resolve_team_path(cfg.team)
-    map_name = read_metadata(team_path)["map"]
+    team_meta = read_metadata(team_path)
+    map_name = team_meta["map"]
+    enemy_ai = cfg.enemy_ai or trained_enemy_ai(team_meta)
 
-    base = tma.make_env(map_name, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed)
+    base = tma.make_env(map_name, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=enemy_ai)
     if not 0 <= cfg.victim < base.n_agents:
         raise ValueError(f"victim {cfg.victim} is outside the team of {base.n_agents} agents (valid: 0..{base.n_agents - 1})")
     team = load_team(team_path, env=base, device=device)
@@ -111,7 +114,8 @@ def train(cfg: DictConfig) -> dict:
     control = DirectControl(cfg.victim, base.n_agents)
     collect_policy = TensorDictSequential(team_policy, target, exploration, control)
     eval_policy = TensorDictSequential(team_policy, target, control)
-    eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed + 10_000),
+    eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed + 10_000,
+                                      enemy_ai=enemy_ai),
                         team.qnet)
 
     step, updates, best = 0, 0, None
@@ -145,7 +149,7 @@ def train(cfg: DictConfig) -> dict:
     def save(name: str, extra: dict):
         save_adversary(out / name, network, map_name=map_name, victim=cfg.victim, obs_dim=obs_dim, n_actions=n_actions,
                        num_cells=cfg.network.num_cells, lambda_=cfg.lambda_, team=str(cfg.team),
-                       state_dim=state_dim,
+                       state_dim=state_dim, enemy_ai=enemy_ai,
                        config=OmegaConf.to_container(cfg, resolve=True), extra=extra)
 
     def checkpoint():

@@ -52,7 +52,7 @@ def train(cfg: DictConfig) -> dict:
     device = torch.device(cfg.device)
 
     # ---- env, networks, loss
-    base = tma.make_env(cfg.map, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed)
+    base = tma.make_env(cfg.map, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=cfg.enemy_ai)
     qnet = AgentQNetwork(base.layout.size, base.n_actions, base.n_agents,
                          hidden_size=cfg.network.hidden_size, recurrent=cfg.network.recurrent).to(device)
     env = team_env(base, qnet)
@@ -74,7 +74,8 @@ def train(cfg: DictConfig) -> dict:
     exploration = make_exploration(env, cfg.exploration.eps_start, cfg.exploration.eps_end, cfg.exploration.anneal_steps)
     explore_policy = TensorDictSequential(policy, exploration)
 
-    eval_env = team_env(tma.make_env(cfg.map, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed + 10_000), qnet)
+    eval_env = team_env(tma.make_env(cfg.map, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed + 10_000,
+                                  enemy_ai=cfg.enemy_ai), qnet)
 
     # ---- resume
     step, updates, episodes_seen, best_win = 0, 0, 0, -1.0
@@ -112,7 +113,8 @@ def train(cfg: DictConfig) -> dict:
 
     def save_team_file(name: str, extra: dict):
         save_team(out / name, qnet, mixer, map_name=base.map.name, mixer_kind=cfg.mixer.kind, state_dim=state_dim,
-                  mixer_embed_dim=cfg.mixer.embed_dim, config=OmegaConf.to_container(cfg, resolve=True), extra=extra)
+                  mixer_embed_dim=cfg.mixer.embed_dim, config=OmegaConf.to_container(cfg, resolve=True), extra=extra,
+                  enemy_ai=cfg.enemy_ai)
 
     start = time.perf_counter()
     wall_offset = history[-1]["wall_s"] if history else 0.0  # wall time before a resume

@@ -3,6 +3,7 @@
 import copy
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -174,6 +175,20 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
     with pytest.raises(FileNotFoundError):
         load_team(tmp_path / "missing.safetensors")
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_checkpoint_records_its_enemy_ai_and_warns_on_another(tmp_path):
+    env = tma.make_env("3m", num_envs=1, enemy_ai="focus")
+    net = AgentQNetwork(env.layout.size, env.n_actions, env.n_agents, hidden_size=8)
+    mixer = make_mixer("vdn", env.n_agents, 48)
+    path = tmp_path / "sticky.safetensors"
+    save_team(path, net, mixer, map_name="3m", mixer_kind="vdn", state_dim=48, enemy_ai="sticky")
+    with pytest.warns(UserWarning, match="trained against the 'sticky' scripted AI, the env runs 'focus'"):
+        load_team(path, env=env)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        team = load_team(path, env=tma.make_env("3m", num_envs=1))  # default: sticky
+    assert team.metadata["enemy_ai"] == "sticky"
 
 
 def _train_config(tmp_path, **overrides):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -25,7 +26,7 @@ from torchrl_marl_attack.modules.qnet import AgentQNetwork, make_mixer
 from torchrl_marl_attack.utils import atomic_write
 
 __all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
-           "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path",
+           "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path", "trained_enemy_ai",
            "resolve_adversary_path", "pretrained_adversary_path", "PRETRAINED_ADVERSARIES"]
 
 FORMAT = "torchrl_marl_attack.team/1"
@@ -61,13 +62,19 @@ def _versions() -> dict:
 
 
 def save_team(path, qnet: AgentQNetwork, mixer, *, map_name: str, mixer_kind: str, state_dim: int,
-              mixer_embed_dim: int = 32, config: dict | None = None, extra: dict | None = None) -> None:
-    """Writes the team's weights and metadata to ``path`` (safetensors), atomically."""
+              mixer_embed_dim: int = 32, config: dict | None = None, extra: dict | None = None,
+              enemy_ai: str = "sticky") -> None:
+    """Writes the team's weights and metadata to ``path`` (safetensors), atomically.
+
+    ``enemy_ai`` names the scripted AI the team was trained against (see
+    :class:`~torchrl_marl_attack.envs.BattleConfig`); loading warns on another one.
+    """
     tensors = {f"qnet.{k}": v.detach().cpu().contiguous() for k, v in qnet.state_dict().items()}
     tensors.update({f"mixer.{k}": v.detach().cpu().contiguous() for k, v in mixer.state_dict().items()})
     meta = {
         "format": FORMAT,
         "map": map_name,
+        "enemy_ai": enemy_ai,
         "qnet": qnet.config(),
         "mixer": {"kind": mixer_kind, "state_dim": state_dim, "embed_dim": mixer_embed_dim},
         "config": config or {},
@@ -107,6 +114,28 @@ def check_compatible(meta: dict, env, path="checkpoint") -> None:
     if problems:
         raise CheckpointMismatchError(f"{path} does not fit this env: " + "; ".join(problems)
                                       + f". Use a checkpoint trained on {env.map.name!r} or make_env({meta['map']!r}).")
+    warn_if_other_enemy_ai(meta, env, path, stacklevel=4)
+
+
+def trained_enemy_ai(meta: dict) -> str:
+    """The scripted AI a checkpoint was trained against (``"sticky"`` when it does not say: before 0.2)."""
+    return meta.get("enemy_ai", "sticky")
+
+
+def warn_if_other_enemy_ai(meta: dict, env, path="checkpoint", stacklevel: int = 3) -> None:
+    """Warns when a checkpoint was trained against another scripted AI than ``env``'s.
+
+    Not an error: playing a team against an AI it has not seen is a fair experiment
+    (it measures transfer), but it is rarely what one means. Checkpoints written
+    before version 0.2 carry no ``enemy_ai`` and were all trained against ``"sticky"``.
+    """
+    trained = trained_enemy_ai(meta)
+    battle = getattr(env, "battle", None)
+    current = getattr(getattr(battle, "config", None), "enemy_ai", None)
+    if current is not None and trained != current:
+        warnings.warn(f"{path} was trained against the {trained!r} scripted AI, the env runs {current!r}: "
+                      f"results measure transfer to another opponent. make_env(..., enemy_ai={trained!r}) "
+                      "plays the one it was trained against.", stacklevel=stacklevel)
 
 
 def load_team(path, env=None, device="cpu") -> Team:
@@ -209,13 +238,13 @@ def make_adversary_network(obs_dim: int, n_actions: int, num_cells=(64, 64), sta
 
 def save_adversary(path, network: torch.nn.Module, *, map_name: str, victim: int, obs_dim: int, n_actions: int,
                    num_cells, lambda_: float, team: str, config: dict | None = None, extra: dict | None = None,
-                   state_dim: int = 0) -> None:
+                   state_dim: int = 0, enemy_ai: str = "sticky") -> None:
     """Writes an adversary checkpoint (safetensors + metadata), atomically.
 
     ``state_dim > 0``: the network reads the victim's observation and the global state.
     """
     tensors = {k: v.detach().cpu().contiguous() for k, v in network.state_dict().items()}
-    meta = {"format": ADVERSARY_FORMAT, "map": map_name, "victim": int(victim), "obs_dim": int(obs_dim),
+    meta = {"format": ADVERSARY_FORMAT, "map": map_name, "enemy_ai": enemy_ai, "victim": int(victim), "obs_dim": int(obs_dim),
             "n_actions": int(n_actions), "num_cells": list(num_cells), "lambda": float(lambda_), "team": team,
             "state_dim": int(state_dim),
             "config": config or {}, "versions": _versions(), **(extra or {})}
@@ -245,6 +274,7 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
             problems.append(f"victim {meta['victim']} is outside the env's team of {env.n_agents}")
         if problems:
             raise CheckpointMismatchError(f"{path} does not fit this env: " + "; ".join(problems))
+        warn_if_other_enemy_ai(meta, env, path)
     if env is not None and meta.get("state_dim", 0) and meta["state_dim"] != env.observation_spec["state"].shape[-1]:
         raise CheckpointMismatchError(f"{path} reads a state of {meta['state_dim']} features, the env's has "
                                       f"{env.observation_spec['state'].shape[-1]}")

@@ -2,6 +2,7 @@
 # python recipes/evaluate.py episodes=1000 seed=0      (defaults: the shipped 2s3z team)
 checkpoint: pretrained:qmix_2s3z   # or a path to a .safetensors team checkpoint
 map: null                          # default: the checkpoint's map
+enemy_ai: null                     # sticky | nearest | focus; default: the one the team was trained against
 attack: none                       # none | absent (the victim dead from the start: a diagnostic) | direct (the victim's action replaced by the target policy's)
                                    # | perturb (the victim's observation perturbed to lure it into the target)
 target: null                       # with attack=direct|perturb: random | lw | qmix_worst | ow | owr

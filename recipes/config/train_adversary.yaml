@@ -14,6 +14,7 @@
 #   (the _obs ones chosen against the earlier constant-lr ones on seed-5 battles)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
 victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
+enemy_ai: null                 # the scripted enemy's targeting; default: the one the team was trained against
 use_state: false               # true: the adversary also reads the global state (not the paper's OW)
 lambda_: 0.0
 tau: 1.0                       # softmax temperature of the adversary policy inside d_diff

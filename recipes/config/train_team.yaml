@@ -1,6 +1,7 @@
 # Recurrent QMIX (or VDN) on the combat scenario. Every number of the run lives here.
 # python recipes/train_team.py map=3m total_steps=200000     (Hydra overrides)
 map: 2s3z
+enemy_ai: sticky            # the scripted enemy's targeting: sticky (keeps its target) | nearest | focus (weakest in range)
 seed: 0
 device: cpu
 threads: 2                  # torch threads (the machine has 2 cores)
