@@ -218,3 +218,22 @@ def test_absent_agents_start_dead_and_stay_out():
     assert (td["agents", "action_mask"][:, 0] == only_noop).all()
     with pytest.raises(ValueError, match="outside the team"):
         tma.make_env("2s3z", num_envs=1, absent_agents=(5,))
+
+
+def test_evaluate_reports_which_agents_survived_each_battle():
+    from torchrl_marl_attack.evaluation import evaluate
+    from torchrl_marl_attack.modules import FocusFirePolicy
+
+    env = tma.make_env("2s3z", num_envs=128, seed=0)
+    result = evaluate(env, FocusFirePolicy.for_env(env))
+    survived = result.survived
+    assert survived.shape == (128, 5) and survived.dtype == torch.bool
+    assert survived[result.won].any(-1).all()  # a won battle has a live ally
+    lost_in_combat = ~result.won & ~result.truncated
+    assert not survived[lost_in_combat].any()  # the others: every ally dead
+    assert result.won.any() and lost_in_combat.any()  # both cases were exercised
+    summary = result.summary()
+    assert summary["survival_rate"][1] == pytest.approx(survived[:, 1].float().mean().item())
+    assert summary["survival_rate_in_wins"][1] == pytest.approx(survived[result.won, 1].float().mean().item())
+    env = tma.make_env("2s3z", num_envs=8, seed=0, absent_agents=(0,))
+    assert not evaluate(env, FocusFirePolicy.for_env(env)).survived[:, 0].any()  # absent from the start

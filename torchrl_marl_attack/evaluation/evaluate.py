@@ -33,6 +33,9 @@ class EvaluationResult:
         won: whether each battle was won, [N] bool.
         lengths: episode length in agent steps, [N].
         truncated: whether each battle hit the episode limit, [N] bool.
+        survived: whether each agent was alive when its battle ended, [N, n_agents]
+            bool (read from the action mask: only a dead agent may no-op); it tells,
+            for example, whether the team won with or without an attacked victim.
         attack: for attacked runs, the per-step attack entries of every attacked
             step of a live battle (``("attack", "attacked")`` True), concatenated:
             ``success``, ``misclassified``, ``crafted``, ``l0``, ``l1``, ``linf``,
@@ -44,6 +47,7 @@ class EvaluationResult:
     lengths: torch.Tensor
     truncated: torch.Tensor
     attack: dict = field(default_factory=dict)
+    survived: torch.Tensor | None = None
 
     @property
     def episodes(self) -> int:
@@ -62,8 +66,18 @@ class EvaluationResult:
             "mean_return_ci95": [ret_lo, ret_hi],
             "mean_length": length,
             "timeout_rate": float(self.truncated.float().mean()),
+            **self.survival_summary(),
             **self.attack_summary(),
         }
+
+    def survival_summary(self) -> dict:
+        """Per agent: the fraction of battles it survived, overall and among the won ones (None without a win)."""
+        if self.survived is None:
+            return {}
+        alive = self.survived.float()
+        won = self.won
+        return {"survival_rate": alive.mean(0).tolist(),
+                "survival_rate_in_wins": alive[won].mean(0).tolist() if bool(won.any()) else None}
 
     def attack_summary(self) -> dict:
         """Target-action success, misclassification and perturbation size per attacked step."""
@@ -135,7 +149,7 @@ def evaluate(
         attack = {k: torch.cat([c["attack"][k][m] for c, m in zip(chunks, keep)])
                   for k in chunks[0]["attack"] if k != "battle"}
     return EvaluationResult(returns=cat["returns"], won=cat["won"], lengths=cat["lengths"], truncated=cat["truncated"],
-                            attack=attack)
+                            attack=attack, survived=cat.get("survived"))
 
 
 def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
@@ -146,6 +160,7 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
     won = torch.zeros(n, dtype=torch.bool, device=device)
     truncated = torch.zeros(n, dtype=torch.bool, device=device)
     active = torch.ones(n, dtype=torch.bool, device=device)
+    survived = None
     steps: dict[str, list] = {}
     td: TensorDictBase = env.reset()
     attacked_policy = None  # whether the policy writes attack entries, known after its first call
@@ -167,10 +182,18 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
         done = nxt.get("done").reshape(n)
         ending = active & done
         won |= ending & nxt.get("battle_won").reshape(n)
+        mask = nxt.get(("agents", "action_mask"), None)
+        if mask is not None:  # an agent is alive while no-op (action 0) is illegal for it
+            alive = ~mask[..., 0].reshape(n, -1)
+            # frozen at the battle's last step; later steps belong to no battle of ours
+            survived = alive if survived is None else torch.where(active[:, None], alive, survived)
         truncated |= ending & nxt.get("truncated").reshape(n)
         active &= ~done
         if not active.any():
             break
         td = step_mdp(td)
-    return {"returns": returns.cpu(), "won": won.cpu(), "lengths": lengths.cpu(), "truncated": truncated.cpu(),
-            "attack": {k: torch.cat(v) for k, v in steps.items()}}
+    out = {"returns": returns.cpu(), "won": won.cpu(), "lengths": lengths.cpu(), "truncated": truncated.cpu(),
+           "attack": {k: torch.cat(v) for k, v in steps.items()}}
+    if survived is not None:
+        out["survived"] = survived.cpu()
+    return out
