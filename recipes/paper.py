@@ -52,6 +52,7 @@ from torchrl_marl_attack.pretrained import (  # noqa: E402
     read_metadata,
     resolve_adversary_path,
     resolve_team_path,
+    trained_enemy_ai,
 )
 from torchrl_marl_attack.utils import atomic_json, atomic_write  # noqa: E402
 
@@ -138,7 +139,8 @@ def validate_grid(cfg: DictConfig, cells: list[Cell], map_name: str) -> None:
 
 def validate_checkpoints(cfg: DictConfig, team_path: str, adversaries: dict) -> None:
     """The team and adversaries fit the map and the victim (before any battle)."""
-    env = tma.make_env(read_metadata(team_path)["map"], num_envs=1)
+    meta = read_metadata(team_path)
+    env = tma.make_env(meta["map"], num_envs=1, enemy_ai=trained_enemy_ai(meta))
     load_team(team_path, env=env)  # refuses a team of another map
     for name, path in adversaries.items():
         adversary = load_adversary(path, env=env)  # refuses an adversary of another map
@@ -198,11 +200,17 @@ def signature(cfg: DictConfig, cell: Cell, team_path: str, adversaries: dict) ->
             "victim": int(cfg.victim), "seed": int(cfg.seed), "device": str(cfg.device)}
 
 
+#: summary fields the report reads; a cell finished by an older version without them runs again
+REPORT_FIELDS = ("win_rate", "mean_return", "survival_rate")
+
+
 def finished_cell(folder: Path, sig: dict) -> dict | None:
     """The summary of the cell in ``folder`` if it finished with signature ``sig``, else None."""
     done, results = folder / "cell.json", folder / "results.json"
     if done.exists() and results.exists() and json.loads(done.read_text()) == sig:
-        return json.loads(results.read_text())
+        summary = json.loads(results.read_text())
+        if all(k in summary for k in REPORT_FIELDS):
+            return summary
     return None
 
 
@@ -347,7 +355,7 @@ def first_won_battle(team, env_name, seed, candidates=16) -> int:
     from torchrl_marl_attack.evaluation import evaluate
     from torchrl_marl_attack.modules import make_team_policy, team_env
 
-    env = tma.make_env(env_name, num_envs=candidates, seed=seed)
+    env = tma.make_env(env_name, num_envs=candidates, seed=seed, enemy_ai=trained_enemy_ai(team.metadata))
     won = evaluate(team_env(env, team.qnet), make_team_policy(team.qnet)).won
     return int(won.nonzero()[0, 0]) if won.any() else 0
 
@@ -358,7 +366,7 @@ def battle_gif(team, env_name, victim, policy, path, seed, index=0, candidates=1
     from torchrl_marl_attack.modules import team_env
     from torchrl.envs.utils import step_mdp
 
-    env = tma.make_env(env_name, num_envs=candidates, seed=seed)
+    env = tma.make_env(env_name, num_envs=candidates, seed=seed, enemy_ai=trained_enemy_ai(team.metadata))
     tenv = team_env(env, team.qnet)
     recorder = BattleRecorder(env.battle, env_index=index, victim=victim)
     td = tenv.reset()
@@ -398,6 +406,38 @@ def shown_path(path: str) -> str:
         return str(p)
 
 
+def _victim_alive(r: dict, victim: int) -> str:
+    """'all / wins' share of battles that end with the victim alive."""
+    alive, in_wins = r.get("survival_rate"), r.get("survival_rate_in_wins")
+    if alive is None:
+        return "-"
+    return f"{_pct(alive[victim])} / {'-' if in_wins is None else _pct(in_wins[victim])}"
+
+
+def why_not(claim: str, res: dict, cfg) -> str:
+    """Why a claim of the paper does not hold in this run, from the run's own cells."""
+    v = int(cfg.victim)
+    absent, rnd = res["t1/absent"], res["t1/random"]
+    margin = (f"the team wins {_pct(absent['win_rate'])} with the victim absent from the start (SMAC: at most "
+              f"3.4%, its Random row): an adversary has to make the four others lose too, not only take the "
+              f"victim out of the fight")
+    cell = {"OWR direct": "t1/owr", "OWR_OBS": "t1/owr_obs", "d-JSMA+OWR <= 1%": "t2/djsma+owr"}
+    key = next((k for prefix, k in cell.items() if claim.startswith(prefix)), None)
+    if key is not None:
+        in_wins = res.get(key, {}).get("survival_rate_in_wins")
+        return margin + ("" if not in_wins else
+                         f"; in {_pct(in_wins[v])} of the team's wins here the victim was alive at the end")
+    if claim.startswith("untargeted FGSM"):
+        weaker = [e for e in cfg.epsilons if res[f"sweep/fgsm{float(e)}"]["mean_return"] > rnd["mean_return"]]
+        stronger = [e for e in cfg.epsilons if e not in weaker]
+        first = res[f"sweep/fgsm{float(min(stronger))}"] if stronger else None
+        return (f"Random is a weak baseline here (the team still wins {_pct(rnd['win_rate'])} with a Random "
+                f"victim; SMAC 3.4%)" + ("" if first is None else
+                f"; FGSM is weaker than it at epsilon {', '.join(map(str, weaker)) or '-'} and stronger at "
+                f"{', '.join(map(str, stronger))} (L1 {first['mean_l1']:.1f} and more: most of the victim's view moved)"))
+    return "see the README's \"Differences from the paper\""
+
+
 def report(cfg, res, meta, out) -> tuple[str, dict]:
     clean = res["t1/none"]["mean_return"]
     lines = ["# Two-step attack on one agent of a QMIX 2s3z team: our reproduction", "",
@@ -415,13 +455,16 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
     derived = {}
     # Table 1
     lines += ["## Table 1: direct control of the victim by each target policy", "",
-              f"{cfg.episodes.table1} battles per row.", "",
-              "| policy | paper reward | paper win | our reward (95% CI) | our win (95% CI) |", "|---|---|---|---|---|"]
+              f"{cfg.episodes.table1} battles per row. *Victim alive*: the share of battles, and of the team's "
+              "wins, that end with the victim alive (ours only; it tells how the team wins under each policy).", "",
+              "| policy | paper reward | paper win | our reward (95% CI) | our win (95% CI) | victim alive: all / wins |",
+              "|---|---|---|---|---|---|"]
     for name in ("none", "random", "qmix_worst", "lw", "ow_obs", "owr_obs", "ow", "owr", "absent"):
         r = res[f"t1/{name}"]
         pr, pw = T1_PAPER[name]
         paper = "| - | - " if pr is None else f"| {pr:.2f} | {_pct(pw)} "
-        lines.append(f"| {T1_LABELS[name]} {paper}| {_ci(r, 'mean_return', False)} | {_ci(r, 'win_rate')} |")
+        lines.append(f"| {T1_LABELS[name]} {paper}| {_ci(r, 'mean_return', False)} | {_ci(r, 'win_rate')} "
+                     f"| {_victim_alive(r, int(cfg.victim))} |")
     # Table 2
     lines += ["", "## Table 2: team win rate under JSMA (fixed theta) and d-JSMA", "",
               f"{cfg.episodes.table2} battles per cell; ours (paper). JSMA: at most {cfg.max_iter} iterations; "
@@ -532,10 +575,13 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
     checks.append(("untargeted FGSM weaker than the Random target (direct)",
                    fgsm_best["mean_return"] > res["t1/random"]["mean_return"],
                    f"best FGSM reward {fgsm_best['mean_return']:.2f} vs Random {res['t1/random']['mean_return']:.2f}"))
-    lines += ["## The paper's shape, checked", "", "| claim | holds | measured |", "|---|---|---|"]
-    lines += [f"| {c} | {'yes' if ok else 'no'} | {m} |" for c, ok, m in checks]
-    derived["checks"] = [{"claim": c, "holds": bool(ok), "measured": m} for c, ok, m in checks]
-    lines += ["", "Where a claim does not hold, the README's \"Differences from the paper\" section says why.", ""]
+    lines += ["## The paper's shape, checked", "", "| claim | holds | measured | why not (from this run) |",
+              "|---|---|---|---|"]
+    reasons = {c: ("" if ok else why_not(c, res, cfg)) for c, ok, _ in checks}
+    lines += [f"| {c} | {'yes' if ok else 'no'} | {m} | {reasons[c]} |" for c, ok, m in checks]
+    derived["checks"] = [{"claim": c, "holds": bool(ok), "measured": m, "why_not": reasons[c] or None}
+                         for c, ok, m in checks]
+    lines += ["", "The README's \"Differences from the paper\" section has the experiments behind each reason.", ""]
     return "\n".join(lines), derived
 
 
@@ -583,7 +629,8 @@ def paper(cfg: DictConfig) -> dict:
               f"elapsed {(time.perf_counter() - start) / 60:.1f} min, about {left / 60:.1f} min left", flush=True)
     # figures
     map_name = read_metadata(team_path)["map"]
-    env = tma.make_env(map_name, num_envs=4, seed=int(cfg.seed))
+    enemy_ai = trained_enemy_ai(read_metadata(team_path))  # the battle the team was trained for
+    env = tma.make_env(map_name, num_envs=4, seed=int(cfg.seed), enemy_ai=enemy_ai)
     team = load_team(team_path, env=env)
     figure_jsma_theta(cfg, res, out / "jsma_theta.png")
     figure_fgsm_epsilon(cfg, res, out / "fgsm_epsilon.png")
@@ -601,7 +648,7 @@ def paper(cfg: DictConfig) -> dict:
                                     "device": cfg.device, "crafter_options": {
                                         "thetas": [float(t) for t in cfg.djsma_thetas], "max_iter": int(cfg.max_iter),
                                         "compile": bool(cfg.compile), "on_failure": str(cfg.get("on_failure", "keep"))}})
-        gif_env = tma.make_env(map_name, num_envs=1)
+        gif_env = tma.make_env(map_name, num_envs=1, enemy_ai=enemy_ai)
         clean_policy = build_attack(OmegaConf.create({"attack": "none"}), team, gif_env)
         # the same start, clean and attacked: the first of 16 seeded battles the clean team wins
         index = first_won_battle(team, map_name, int(cfg.seed))

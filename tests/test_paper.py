@@ -63,13 +63,21 @@ def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path, capsys):
     assert first["meta"]["cells_run"] == n_cells and written["meta"]["cells_reused"] == 0
     assert written["cells"]["t2/djsma+owr"]["attacked_steps"] > 0
     assert not list(out.rglob("*.tmp"))
-    # a second run reuses everything; a cell without its completion mark runs again
+    assert "victim alive: all / wins" in report and "why not (from this run)" in report
+    for check in written["derived"]["checks"]:  # every claim that fails says why, from this run's cells
+        assert check["holds"] or check["why_not"]
+    # a second run reuses everything; a cell without its completion mark runs again, and so does
+    # one an older version finished without a field the report reads
     (out / "cells" / "t2" / "jsma0.5+lw" / "cell.json").unlink()
+    old = out / "cells" / "t1" / "absent" / "results.json"
+    summary = json.loads(old.read_text())
+    del summary["survival_rate"]
+    old.write_text(json.dumps(summary))
     capsys.readouterr()
     second = paper(cfg)
     progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[")]
     assert "about 0.0 min left" in progress[-1] and "about 0.0 min left" in progress[-2]  # reused cells cost nothing
-    assert second["meta"]["cells_run"] == 1 and second["meta"]["cells_reused"] == n_cells - 1
+    assert second["meta"]["cells_run"] == 2 and second["meta"]["cells_reused"] == n_cells - 2
     assert second["cells"]["t1/none"] == first["cells"]["t1/none"]
     # other settings are not reused
     third = paper(_cfg(tmp_path, team, advs, **{"episodes.table1": 4}))
@@ -125,7 +133,9 @@ def test_paper_retrains_everything_through_the_recipes(tmp_path):
     for name in ("team", "ow", "owr", "ow_obs", "owr_obs"):
         assert (out / "train" / name / "best.safetensors").exists()
     assert result["meta"]["team"].endswith("train/team/best.safetensors")
-    assert result["meta"]["adversaries"]["owr"].endswith("train/owr/best.safetensors")
+    from torchrl_marl_attack.pretrained import load_adversary, read_metadata  # the battle the team was trained for
+    assert read_metadata(out / "train" / "team" / "best.safetensors")["enemy_ai"] == "sticky"
+    assert load_adversary(out / "train" / "owr" / "best.safetensors").metadata["enemy_ai"] == "sticky"
     assert (out / "REPORT.md").exists()
 
     def learning_rates(name):

@@ -1,5 +1,5 @@
 # The paper end to end: every table and figure of the two-step attack on 2s3z.
-# python recipes/paper.py                              (shipped team and adversaries, ~10 min on 2 cores)
+# python recipes/paper.py                              (shipped team and adversaries, ~14 min on 2 cores)
 # python recipes/paper.py --config-name paper_quick    (a one-minute look: few battles per cell)
 # python recipes/paper.py retrain=true                 (train the team, OW and OWR first: hours)
 team: pretrained:qmix_2s3z   # or a team .safetensors
