@@ -418,8 +418,9 @@ def why_not(claim: str, res: dict, cfg) -> str:
     """Why a claim of the paper does not hold in this run, from the run's own cells."""
     v = int(cfg.victim)
     absent, rnd = res["t1/absent"], res["t1/random"]
+    others = f"{len(absent['survival_rate']) - 1} others" if absent.get("survival_rate") else "others"
     margin = (f"the team wins {_pct(absent['win_rate'])} with the victim absent from the start (SMAC: at most "
-              f"3.4%, its Random row): an adversary has to make the four others lose too, not only take the "
+              f"3.4%, its Random row): an adversary has to make the {others} lose too, not only take the "
               f"victim out of the fight")
     cell = {"OWR direct": "t1/owr", "OWR_OBS": "t1/owr_obs", "d-JSMA+OWR <= 1%": "t2/djsma+owr"}
     key = next((k for prefix, k in cell.items() if claim.startswith(prefix)), None)
