@@ -31,7 +31,7 @@ from torchrl_marl_attack.utils import atomic_json
 def run(map_name: str, battles: int, seed: int, device: str) -> dict:
     rows = {}
     for name in ("random", "mirror (scripted AI)", "focus fire"):
-        env = tma.make_env(map_name, num_envs=battles, device=device, seed=seed,
+        env = tma.make_env(map_name, num_envs=battles, device=device, seed=seed, stream="report",
                            scripted_allies=name.startswith("mirror"))
         policy = FocusFirePolicy.for_env(env) if name == "focus fire" else RandomLegalPolicy(seed=seed)
         start = time.perf_counter()
@@ -45,7 +45,7 @@ def run(map_name: str, battles: int, seed: int, device: str) -> dict:
 @torch.no_grad()
 def record(map_name: str, seed: int, path: str) -> None:
     """Plays one focus-fire battle and saves it as an animated GIF."""
-    env = tma.make_env(map_name, num_envs=1, seed=seed)
+    env = tma.make_env(map_name, num_envs=1, seed=seed, stream="report")
     policy = FocusFirePolicy.for_env(env)
     recorder = BattleRecorder(env.battle)
     td = env.reset()

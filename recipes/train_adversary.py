@@ -40,6 +40,8 @@ from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.objectives import OWRLoss
 from torchrl_marl_attack.pretrained import (load_team, make_adversary_network, read_metadata, resolve_team_path,
                                             save_adversary, trained_enemy_ai)
+from torchrl_marl_attack.envs.torchrl_env import check_device
+from torchrl_marl_attack.seeding import seed_record
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
@@ -69,15 +71,15 @@ def transitions(batch: TensorDict, target: LearnedTarget) -> TensorDict:
 def train(cfg: DictConfig) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(int(cfg.threads))
-    device = torch.device(cfg.device)
-    out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    device = check_device(cfg.device)
+    out = Path(cfg.output_dir)  # created by the first write: a refused setting leaves nothing behind
     team_path = resolve_team_path(cfg.team)
     team_meta = read_metadata(team_path)
     map_name = team_meta["map"]
     enemy_ai = cfg.enemy_ai or trained_enemy_ai(team_meta)
 
-    base = tma.make_env(map_name, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=enemy_ai)
+    base = tma.make_env(map_name, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=enemy_ai,
+                        stream="train")
     if not 0 <= cfg.victim < base.n_agents:
         raise ValueError(f"victim {cfg.victim} is outside the team of {base.n_agents} agents (valid: 0..{base.n_agents - 1})")
     team = load_team(team_path, env=base, device=device)
@@ -114,8 +116,9 @@ def train(cfg: DictConfig) -> dict:
     control = DirectControl(cfg.victim, base.n_agents)
     collect_policy = TensorDictSequential(team_policy, target, exploration, control)
     eval_policy = TensorDictSequential(team_policy, target, control)
-    eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed + 10_000,
-                                      enemy_ai=enemy_ai),
+    # in-run evaluations (which choose best.safetensors) draw from their own stream
+    eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
+                                     enemy_ai=enemy_ai, stream="eval"),
                         team.qnet)
 
     step, updates, best = 0, 0, None
@@ -144,13 +147,16 @@ def train(cfg: DictConfig) -> dict:
                           auto_register_policy_transforms=False)  # team_env already has them
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.transitions, device=device),
                                     batch_size=cfg.buffer.batch_size)
+    out.mkdir(parents=True, exist_ok=True)
     logger = get_logger(cfg.logger.backend, logger_name=str(out), experiment_name=cfg.logger.exp_name)
 
     def save(name: str, extra: dict):
         save_adversary(out / name, network, map_name=map_name, victim=cfg.victim, obs_dim=obs_dim, n_actions=n_actions,
                        num_cells=cfg.network.num_cells, lambda_=cfg.lambda_, team=str(cfg.team),
                        state_dim=state_dim, enemy_ai=enemy_ai,
-                       config=OmegaConf.to_container(cfg, resolve=True), extra=extra)
+                       config=OmegaConf.to_container(cfg, resolve=True),
+                       extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
+                              **extra})
 
     def checkpoint():
         atomic_torch_save({"loss": loss.state_dict(), "optimiser": optimiser.state_dict(), "eps": exploration.eps,

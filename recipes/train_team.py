@@ -40,6 +40,8 @@ from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import AgentQNetwork, make_exploration, make_mixer, make_team_policy, team_env
 from torchrl_marl_attack.objectives import RecurrentQMixerLoss
 from torchrl_marl_attack.pretrained import load_team, resolve_team_path, save_team
+from torchrl_marl_attack.envs.torchrl_env import check_device
+from torchrl_marl_attack.seeding import seed_record
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
@@ -47,12 +49,12 @@ def train(cfg: DictConfig) -> dict:
     """Runs one training; returns the last evaluation summary."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(int(cfg.threads))
-    out = Path(cfg.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    device = torch.device(cfg.device)
+    out = Path(cfg.output_dir)  # created by the first write: a refused setting leaves nothing behind
+    device = check_device(cfg.device)
 
     # ---- env, networks, loss
-    base = tma.make_env(cfg.map, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=cfg.enemy_ai)
+    base = tma.make_env(cfg.map, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=cfg.enemy_ai,
+                        stream="train")
     qnet = AgentQNetwork(base.layout.size, base.n_actions, base.n_agents,
                          hidden_size=cfg.network.hidden_size, recurrent=cfg.network.recurrent).to(device)
     env = team_env(base, qnet)
@@ -74,8 +76,10 @@ def train(cfg: DictConfig) -> dict:
     exploration = make_exploration(env, cfg.exploration.eps_start, cfg.exploration.eps_end, cfg.exploration.anneal_steps)
     explore_policy = TensorDictSequential(policy, exploration)
 
-    eval_env = team_env(tma.make_env(cfg.map, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed + 10_000,
-                                  enemy_ai=cfg.enemy_ai), qnet)
+    # in-run evaluations (which choose best.safetensors) draw from their own stream, never
+    # from the training battles nor from those that selection and reports use
+    eval_env = team_env(tma.make_env(cfg.map, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
+                                     enemy_ai=cfg.enemy_ai, stream="eval"), qnet)
 
     # ---- resume
     step, updates, episodes_seen, best_win = 0, 0, 0, -1.0
@@ -104,6 +108,7 @@ def train(cfg: DictConfig) -> dict:
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.episodes, device=device),
                                     sampler=RandomSampler(), batch_size=cfg.buffer.batch_episodes)
     assembler = EpisodeAssembler(cfg.env.num_envs, base.map.episode_limit)
+    out.mkdir(parents=True, exist_ok=True)
     logger = get_logger(cfg.logger.backend, logger_name=str(out), experiment_name=cfg.logger.exp_name)
 
     def save_checkpoint():
@@ -113,7 +118,9 @@ def train(cfg: DictConfig) -> dict:
 
     def save_team_file(name: str, extra: dict):
         save_team(out / name, qnet, mixer, map_name=base.map.name, mixer_kind=cfg.mixer.kind, state_dim=state_dim,
-                  mixer_embed_dim=cfg.mixer.embed_dim, config=OmegaConf.to_container(cfg, resolve=True), extra=extra,
+                  mixer_embed_dim=cfg.mixer.embed_dim, config=OmegaConf.to_container(cfg, resolve=True),
+                  extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
+                         **extra},
                   enemy_ai=cfg.enemy_ai)
 
     start = time.perf_counter()

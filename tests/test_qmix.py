@@ -11,6 +11,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
+from safetensors import SafetensorError
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
@@ -170,7 +171,7 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
     with pytest.raises(CheckpointMismatchError, match="trained on map '3m'"):
         load_team(path, env=tma.make_env("8m", num_envs=1))
     (tmp_path / "junk.safetensors").write_bytes(b"not a checkpoint")
-    with pytest.raises(Exception):
+    with pytest.raises(SafetensorError, match="deserializing header"):
         load_team(tmp_path / "junk.safetensors")
     with pytest.raises(FileNotFoundError):
         load_team(tmp_path / "missing.safetensors")
@@ -217,12 +218,14 @@ def test_qmix_learns_an_easy_map_in_seconds(tmp_path, train_fn):
     from torchrl_marl_attack.evaluation import evaluate
     from torchrl_marl_attack.modules import RandomLegalPolicy
 
-    env = tma.make_env("test_3m_vs_2m", num_envs=200, seed=10_000)
+    # held-out battles: best.safetensors was chosen on the 'eval' stream, it is judged on the 'report' one
+    env = tma.make_env("test_3m_vs_2m", num_envs=200, seed=0, stream="report")
     random_win = evaluate(env, RandomLegalPolicy(seed=0)).summary()["win_rate"]
     summary = train_fn(_train_config(tmp_path))
     assert random_win < 0.3
     assert summary["win_rate"] > random_win + 0.4
     team = load_team(tmp_path / "best.safetensors", env=env)
+    assert team.metadata["seeds"]["eval"]["stream"] == "eval" and team.metadata["seeds"]["train"]["seed"] == 0
     tenv = team_env(env, team.qnet)
     assert evaluate(tenv, make_team_policy(team.qnet)).summary()["win_rate"] > random_win + 0.4
 

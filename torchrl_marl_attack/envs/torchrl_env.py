@@ -33,11 +33,13 @@ from vmas.simulator.environment import Environment
 from torchrl_marl_attack.envs.maps import MapSpec, get_map
 from torchrl_marl_attack.envs.observations import state_size
 from torchrl_marl_attack.envs.scenario import CombatScenario
+from torchrl_marl_attack.seeding import check_stream, stream_seed
 
-__all__ = ["CombatEnv", "make_env"]
+__all__ = ["CombatEnv", "make_env", "check_device"]
 
 
-def _check_device(device) -> torch.device:
+def check_device(device) -> torch.device:
+    """``device`` as a ``torch.device`` that exists here, or a ValueError naming the valid ones."""
     try:
         device = torch.device(device)
     except (RuntimeError, TypeError) as err:
@@ -62,12 +64,24 @@ class CombatEnv(EnvBase):
         device: ``"cpu"`` or a CUDA device.
         seed: seed of the start positions; a seeded run is reproducible bit for bit
             on the CPU.
+        stream: the purpose of these battles, one of
+            :data:`~torchrl_marl_attack.seeding.STREAMS` (``"train"``, ``"eval"``,
+            ``"select"``, ``"report"``): the generator is seeded with
+            ``stream_seed(stream, seed)``, so envs of different streams never play the
+            same battles whatever their seeds. ``None`` (default) uses ``seed`` as the
+            generator seed itself. The recipes always name their stream.
         last_action_obs: append the agent's last action one-hot to its observation.
         agent_id_obs: append the agent id one-hot (with the above: 96 for 2s3z).
         scripted_allies: the allies are driven by the scripted AI, their actions
             ignored (the mirror match used for calibration).
-        validate_actions: check every action against the mask and raise on an
-            illegal one (one device synchronisation per step).
+        validate_actions: check every action first (the default) with
+            :meth:`Battle.check_actions <torchrl_marl_attack.envs.battle.Battle.check_actions>`:
+            a float or bool dtype, a wrong shape, an index out of range or an action
+            the mask forbids raises (``TypeError``/``ValueError``) before anything
+            changes (two device synchronisations per step). ``validate_actions=False``
+            is an explicit opt-out for speed: the caller guarantees legal actions
+            (e.g. sampled under ``("agents", "action_mask")``); illegal ones give
+            undefined results.
         absent_agents: allies that start every battle dead (diagnostic: the team
             without them; see ``recipes/table1.py``).
         enemy_ai: the scripted AI's targeting: ``"sticky"`` (default: keep a target
@@ -98,11 +112,15 @@ class CombatEnv(EnvBase):
         validate_actions: bool = True,
         absent_agents: tuple[int, ...] = (),
         enemy_ai: str = "sticky",
+        stream: str | None = None,
     ):
+        self.stream = None if stream is None else check_stream(stream)
+        if seed is not None and stream is not None:
+            stream_seed(stream, seed)  # refuses a non-integer seed before anything is built
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         spec = get_map(map_name)
-        device = _check_device(device)
+        device = check_device(device)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.map = spec
         self.num_envs = num_envs
@@ -126,8 +144,8 @@ class CombatEnv(EnvBase):
         self.n_agents = self.battle.n_agents
         self.n_actions = self.battle.n_actions
         self._make_specs()
-        if seed is not None:
-            self.set_seed(seed)
+        if seed is not None or self.stream is not None:
+            self._set_seed(seed)
 
     # ---------------------------------------------------------------- specs
     def _make_specs(self) -> None:
@@ -160,7 +178,8 @@ class CombatEnv(EnvBase):
 
     # ---------------------------------------------------------------- core
     def _set_seed(self, seed: int | None) -> None:
-        self.battle.seed(0 if seed is None else seed)
+        seed = 0 if seed is None else seed
+        self.battle.seed(seed if self.stream is None else stream_seed(self.stream, seed))
 
     def _observation_td(self) -> TensorDict:
         sc = self.scenario
@@ -197,10 +216,11 @@ class CombatEnv(EnvBase):
             self._check_actions(action)
         # The scenario's batched step, without VMAS's Environment.step around it:
         # that wrapper converts actions agent by agent and clones every
-        # observation and info per agent, which this env does not use.
+        # observation and info per agent, which this env does not use. Checked
+        # above (or opted out of): the scenario does not check again.
         sc = self.scenario
         sc._pending.copy_(action)
-        sc.post_step()
+        sc.step_battle(sc._pending, validate=False)
         self.vmas_env.steps += 1
         result = sc.last_step
         out = self._observation_td()
@@ -216,27 +236,8 @@ class CombatEnv(EnvBase):
         return out
 
     def _check_actions(self, action: torch.Tensor) -> None:
-        B, A, n = self.num_envs, self.n_agents, self.n_actions
-        if not isinstance(action, torch.Tensor):
-            raise TypeError(f"('agents', 'action') must be a tensor, got {type(action).__name__}")
-        if action.dtype.is_floating_point or action.dtype == torch.bool or action.is_complex():
-            raise TypeError(f"('agents', 'action') must hold integer action indices, got dtype {action.dtype}; "
-                            "pass categorical actions (for one-hot actions use argmax(-1))")
-        if tuple(action.shape) != (B, A):
-            raise ValueError(f"('agents', 'action') must have shape {(B, A)} (num_envs, n_agents), "
-                             f"got {tuple(action.shape)}")
-        action = action.to(self.device)
-        bad = (action < 0) | (action >= n)
-        if bad.any():
-            e, i = bad.nonzero()[0].tolist()
-            raise ValueError(f"action {int(action[e, i])} of agent {i} in battle {e} is out of range; "
-                             f"valid actions are 0..{n - 1}")
-        legal = self.scenario.mask.gather(-1, action[..., None]).squeeze(-1)
-        if not legal.all():
-            e, i = (~legal).nonzero()[0].tolist()
-            allowed = self.scenario.mask[e, i].nonzero().flatten().tolist()
-            raise ValueError(f"action {int(action[e, i])} of agent {i} in battle {e} is not available "
-                             f"(action mask allows {allowed}); sample actions under ('agents', 'action_mask')")
+        """Raises unless ``action`` is one legal categorical action per agent and battle."""
+        self.battle.check_actions(action, mask=self.scenario.mask, name="('agents', 'action')")
 
 
 def make_env(map_name: str | MapSpec = "2s3z", num_envs: int = 1, device="cpu", seed: int | None = None, **kwargs) -> CombatEnv:
