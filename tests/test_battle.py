@@ -72,7 +72,7 @@ def test_weapon_cooldown_gives_the_game_rate_of_fire():
     shots = []
     for t in range(35):
         b.pos[0, zealot] = torch.tensor([16.5, 16.0])  # pin the Zealot (it walks toward the Stalker)
-        b.step(actions(b, a0=6 + 2))
+        b.step(actions(b, a0=6 + 2), validate=False)  # beyond the mask's shoot_range, within reach
         shots.append(b.fired_at[0, 0].item() == zealot)
     # 35 game loops of cooldown at 8 loops per step: 8 shots in 35 steps
     assert sum(shots) == 8
@@ -128,7 +128,7 @@ def test_reward_counts_damage_kills_and_win_scaled_to_twenty():
     total = 0.0
     for _ in range(200):
         b.pos[0, A + 2] = torch.tensor([16.5, 16.0])  # pinned: out of its reach, in the Stalker's
-        total += b.step(actions(b, a0=6 + 2))["reward"].item()
+        total += b.step(actions(b, a0=6 + 2), validate=False)["reward"].item()  # beyond the mask's shoot_range
         if not b.alive[0, A + 2]:
             break
     assert b.won[0].item()
@@ -215,7 +215,7 @@ def test_a_finished_battle_earns_nothing_more():
     isolate(b, {0: (10.0, 16.0), A + 2: (16.5, 16.0)})
     for _ in range(200):
         b.pos[0, A + 2] = torch.tensor([16.5, 16.0])
-        out = b.step(actions(b, a0=6 + 2))
+        out = b.step(actions(b, a0=6 + 2), validate=False)  # beyond the mask's shoot_range, within reach
         if out["terminated"].item():
             break
     assert b.won[0].item()

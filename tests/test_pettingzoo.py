@@ -99,7 +99,7 @@ def test_full_random_episode_removes_all_agents():
 def test_matches_battle_step_for_step():
     """Observations, rewards, flags and state equal a Battle stepped with the same actions."""
     for map_name, seed in (("3m", 3), ("2s3z", 4)):
-        env = CombatParallelEnv(map_name)
+        env = CombatParallelEnv(map_name, illegal_action="stop")  # lets a live agent be left out
         ref = Battle(map_name, batch_size=1, seed=seed)
         ref.seed(seed)
         ref.reset()
@@ -116,13 +116,16 @@ def test_matches_battle_step_for_step():
             if not env.agents:
                 break
             actions = random_legal_actions(env, obs, rng)
-            if len(actions) > 1:
-                actions.pop(next(iter(actions)))  # a live agent left out is fed no-op
-            out = ref.step(to_battle_actions(env, actions))
+            left_out = next(iter(actions)) if len(actions) > 1 else None
+            if left_out is not None:
+                actions.pop(left_out)  # in "stop" mode a live agent left out is fed stop
+            out = ref.step(to_battle_actions(env, actions if left_out is None else {**actions, left_out: STOP}))
             obs, rewards, terms, truncs, infos = env.step(actions)
             for a in rewards:
                 assert rewards[a] == float(out["reward"][0])
                 assert infos[a]["battle_won"] == bool(out["won"][0])
+                assert infos[a].get("missing_action", False) == (a == left_out)
+                assert "illegal_action" not in infos[a]
             done = bool(out["terminated"][0] | out["truncated"][0])
             assert (env.agents == []) == done
 

@@ -41,7 +41,7 @@ import torch
 from torchrl_marl_attack.envs.maps import MapSpec, get_map
 from torchrl_marl_attack.envs.units import get_unit_type
 
-__all__ = ["Battle", "BattleConfig", "ACTION_NAMES", "ENEMY_AIS", "GAME_LOOPS_PER_STEP"]
+__all__ = ["Battle", "BattleConfig", "ACTION_NAMES", "ENEMY_AIS", "GAME_LOOPS_PER_STEP", "action_name"]
 
 GAME_LOOPS_PER_STEP = 8
 GAME_LOOPS_PER_SECOND = 22.4
@@ -113,6 +113,15 @@ class Battle:
         >>> out = battle.step(actions)
         >>> sorted(out)
         ['reward', 'terminated', 'truncated', 'won']
+
+    :meth:`step` checks the actions first (:meth:`check_actions`): an action the
+    mask forbids, out of range, of the wrong shape or dtype raises before anything
+    changes::
+
+        >>> battle.step(torch.full((4, 3), 99))
+        Traceback (most recent call last):
+        ...
+        ValueError: action 99 of agent 0 in battle 0 is out of range; valid actions are 0..8
     """
 
     def __init__(
@@ -123,7 +132,7 @@ class Battle:
         config: BattleConfig | None = None,
         seed: int | None = None,
     ):
-        if not isinstance(batch_size, int) or batch_size < 1:
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size (num_envs) must be an integer >= 1, got {batch_size!r}")
         self.map = get_map(map_name)
         self.config = config or BattleConfig()
@@ -300,18 +309,78 @@ class Battle:
         return mask
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+    def check_actions(self, actions, mask: torch.Tensor | None = None, name: str = "actions") -> None:
+        """Raises unless ``actions`` is one legal action per ally and battle.
+
+        The one check of ally actions behind every entry point (:meth:`step`,
+        ``CombatEnv``, the VMAS scenario). It refuses, naming the offending battle,
+        agent and value and what is allowed:
+
+        - ``TypeError``: not a tensor, or not an integer dtype (float, bool, complex);
+        - ``ValueError``: a shape other than ``[batch_size, n_agents]``, an index
+          outside ``0..n_actions-1``, or an action that ``mask`` forbids.
+
+        With ``config.scripted_allies`` the actions are ignored by :meth:`step`, so
+        only their form (type, dtype, shape, range) is checked, not the mask.
+
+        Args:
+            actions: ally actions, ``[batch_size, n_agents]`` integer action indices.
+            mask: the action mask to check against, ``[batch_size, n_agents,
+                n_actions]`` bool; None: :meth:`action_mask` of the current state
+                (pass a cached mask to save recomputing it).
+            name: how to call ``actions`` in the messages (e.g. a TensorDict key).
+
+        Costs one device synchronisation (two with the mask check).
+        """
+        B, A, n = self.batch_size, self.n_agents, self.n_actions
+        if not isinstance(actions, torch.Tensor):
+            raise TypeError(f"{name} must be a tensor of integer action indices of shape {(B, A)}, "
+                            f"got {type(actions).__name__}")
+        if actions.dtype.is_floating_point or actions.dtype == torch.bool or actions.is_complex():
+            raise TypeError(f"{name} must hold integer action indices (valid: 0..{n - 1}), got dtype {actions.dtype}; "
+                            "pass categorical actions (for one-hot actions use argmax(-1))")
+        if tuple(actions.shape) != (B, A):
+            raise ValueError(f"{name} must have shape {(B, A)} (batch_size, n_agents), got {tuple(actions.shape)}")
+        actions = actions.to(self.device)
+        bad = (actions < 0) | (actions >= n)
+        if bad.any():
+            e, i = bad.nonzero()[0].tolist()
+            raise ValueError(f"action {int(actions[e, i])} of agent {i} in battle {e} is out of range; "
+                             f"valid actions are 0..{n - 1}")
+        if self.config.scripted_allies:
+            return
+        if mask is None:
+            mask = self.action_mask()
+        legal = mask.gather(-1, actions.long()[..., None]).squeeze(-1)
+        if not legal.all():
+            e, i = (~legal).nonzero()[0].tolist()
+            a = int(actions[e, i])
+            allowed = ", ".join(f"{k} ({action_name(k)})" for k in mask[e, i].nonzero().flatten().tolist())
+            raise ValueError(f"action {a} ({action_name(a)}) of agent {i} in battle {e} is not available "
+                             f"(action mask allows [{allowed}]); sample actions under the action mask")
+
+    def step(self, actions: torch.Tensor, validate: bool = True) -> dict[str, torch.Tensor]:
         """Advances every battle by one agent step.
 
         Args:
-            actions: ally actions, [B, n_agents] integers, legal under
-                :meth:`action_mask` (the caller checks; see ``CombatEnv``).
+            actions: ally actions, ``[B, n_agents]`` integer action indices, legal
+                under :meth:`action_mask`.
+            validate: check ``actions`` with :meth:`check_actions` first (the
+                default): bad actions raise ``TypeError``/``ValueError`` and nothing
+                changes. ``validate=False`` is an explicit opt-out for callers that
+                have checked already (``CombatEnv``, the VMAS scenario, the
+                PettingZoo view) or that deliberately issue orders the mask does not
+                offer (rule tests): the caller guarantees legal actions; illegal ones
+                give undefined results (out-of-range ones may raise an IndexError or
+                silently act as another order).
 
         Returns:
             a dict of [B] tensors: ``reward`` (scaled team reward), ``terminated``
             (one side wiped out), ``truncated`` (episode limit reached without a
             winner), ``won`` (every enemy dead while an ally lives).
         """
+        if validate:
+            self.check_actions(actions)
         A = self.n_agents
         dist = self.distances()
         target, move_dir, hold = self._orders(actions, dist)
@@ -482,6 +551,13 @@ class Battle:
         move = torch.where(walking[..., None], to_goal / torch.maximum(goal_dist, self.step_length[:, None]), 0.0)
         hold = (target < 0) & ~walking
         return target, move, hold
+
+
+def action_name(action: int) -> str:
+    """Human-readable name of a SMAC action index: ``"stop"``, ``"attack enemy 2"``, ..."""
+    if 0 <= action < N_ACTIONS_NO_ATTACK:
+        return ACTION_NAMES[action]
+    return f"attack enemy {action - N_ACTIONS_NO_ATTACK}"
 
 
 def _pairwise_distances(pos: torch.Tensor) -> torch.Tensor:

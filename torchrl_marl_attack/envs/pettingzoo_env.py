@@ -22,6 +22,11 @@ Illegal actions raise by default (``illegal_action="raise"``), as
 the mask forbids with *stop* (legal for every live unit) and records it in
 ``infos[agent]["illegal_action"]``; use it with code that samples the action space
 unmasked (``pettingzoo.test.parallel_seed_test``, naive random baselines).
+
+Every live agent (``env.agents``) must act each step: in ``"raise"`` mode a live agent
+missing from the action dict raises ``ValueError`` (naming the missing agents); in
+``"stop"`` mode it is fed *stop* and flagged with ``infos[agent]["missing_action"] =
+True``. Agents that are already dead may be left out.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ import numpy as np
 import torch
 from pettingzoo import ParallelEnv
 
-from torchrl_marl_attack.envs.battle import ACTION_NAMES, N_ACTIONS_NO_ATTACK, NO_OP, STOP, Battle, BattleConfig
+from torchrl_marl_attack.envs.battle import NO_OP, STOP, Battle, BattleConfig, action_name
 from torchrl_marl_attack.envs.maps import MapSpec
 from torchrl_marl_attack.envs.observations import ObservationLayout, global_state, observe, state_size
 
@@ -52,16 +57,18 @@ class CombatParallelEnv(ParallelEnv):
         last_action_obs: append the agent's last action one-hot to its observation.
         agent_id_obs: append the agent id one-hot.
         render_mode: must be None (rendering is not implemented).
-        illegal_action: ``"raise"`` (default): an action the mask forbids raises
-            ``ValueError``; ``"stop"``: it is replaced by *stop* and flagged in
-            ``infos[agent]["illegal_action"]``. Unknown agents and actions outside
-            ``0..n_actions-1`` raise in both modes.
+        illegal_action: ``"raise"`` (default): an action the mask forbids, or a live
+            agent missing from the action dict, raises ``ValueError``; ``"stop"``:
+            either is replaced by *stop* (legal for every live unit) and flagged in
+            ``infos[agent]["illegal_action"]`` (the refused action) or
+            ``infos[agent]["missing_action"]`` (True). Unknown agents, non-integer
+            actions and actions outside ``0..n_actions-1`` raise in both modes.
         enemy_ai: the scripted AI's targeting (``"sticky"``, ``"nearest"``, ``"focus"``),
             see :class:`~torchrl_marl_attack.envs.BattleConfig`.
 
-    Agents absent from the action dict are fed no-op (action 0), which for a live
-    unit means it issues no order this step. An agent that is already dead may be
-    given no-op (its only legal action) or left out; it is always fed no-op.
+    Every live agent must be in the action dict (see ``illegal_action`` for what
+    happens otherwise). An agent that is already dead may be given no-op (its only
+    legal action) or left out; it is always fed no-op.
 
     Example:
         >>> from torchrl_marl_attack.envs.pettingzoo_env import CombatParallelEnv
@@ -152,9 +159,10 @@ class CombatParallelEnv(ParallelEnv):
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict {{agent name: action}}, got {type(actions).__name__}")
         live = list(self.agents)
-        battle_actions, illegal = self._battle_actions(actions)
+        battle_actions, illegal, missing = self._battle_actions(actions)
 
-        out = self.battle.step(torch.as_tensor(battle_actions)[None])
+        # checked above, against the same mask: the battle does not check again
+        out = self.battle.step(torch.as_tensor(battle_actions)[None], validate=False)
         terminated, truncated = bool(out["terminated"][0]), bool(out["truncated"][0])
         reward = float(out["reward"][0])
         alive = self.battle.alive[0, : self.battle.n_agents].tolist()
@@ -165,7 +173,7 @@ class CombatParallelEnv(ParallelEnv):
             terminations[a] = terminated or dead
             truncations[a] = truncated and not terminations[a]
         obs = self._observations(live)
-        infos = self._infos(live, illegal)
+        infos = self._infos(live, illegal, missing)
         rewards = dict.fromkeys(live, reward)
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
         return obs, rewards, terminations, truncations, infos
@@ -182,8 +190,8 @@ class CombatParallelEnv(ParallelEnv):
         return None
 
     # ---------------------------------------------------------------- helpers
-    def _battle_actions(self, actions: dict) -> tuple[list[int], dict[str, int]]:
-        """Checks ``actions`` and turns them into one action per ally (no-op if dead or missing)."""
+    def _battle_actions(self, actions: dict) -> tuple[list[int], dict[str, int], list[str]]:
+        """Checks ``actions``: one action per ally (no-op if dead), the illegal ones, the missing live agents."""
         battle_actions = [NO_OP] * self.battle.n_agents
         illegal: dict[str, int] = {}
         for agent, action in actions.items():
@@ -212,13 +220,18 @@ class CombatParallelEnv(ParallelEnv):
                 # a dead agent's only legal action is no-op; a live one can always stop
                 a = STOP if self._mask[i, STOP] else NO_OP
             battle_actions[i] = a
-        return battle_actions, illegal
+        missing = [a for a in self.agents if a not in actions]
+        if missing and self.illegal_action == "raise":
+            raise ValueError(f"no action for live agent(s) {missing}; every agent in env.agents "
+                             f"({self.agents}) must act each step (dead agents may be left out), "
+                             "or pass illegal_action='stop' to have missing agents stop")
+        for agent in missing:
+            battle_actions[self.agent_index[agent]] = STOP  # legal for every live unit
+        return battle_actions, illegal, missing
 
     def action_name(self, action: int) -> str:
         """Human-readable name of a SMAC action index (``"attack enemy 2"``, ...)."""
-        if action < N_ACTIONS_NO_ATTACK:
-            return ACTION_NAMES[action]
-        return f"attack enemy {action - N_ACTIONS_NO_ATTACK}"
+        return action_name(action)
 
     def _observations(self, agents: list[str]) -> dict[str, dict[str, np.ndarray]]:
         b = self.battle
@@ -230,13 +243,15 @@ class CombatParallelEnv(ParallelEnv):
             for a in agents
         }
 
-    def _infos(self, agents: list[str], illegal: dict[str, int]) -> dict[str, dict]:
+    def _infos(self, agents: list[str], illegal: dict[str, int], missing: list[str] = ()) -> dict[str, dict]:
         won = bool(self.battle.won[0])
         infos = {}
         for a in agents:
             info = {"action_mask": self._mask[self.agent_index[a]].copy(), "battle_won": won}
             if a in illegal:
                 info["illegal_action"] = illegal[a]
+            if a in missing:
+                info["missing_action"] = True
             infos[a] = info
         return infos
 
