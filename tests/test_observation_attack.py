@@ -18,7 +18,7 @@ from torchrl_marl_attack.attacks import (
     make_observation_attack_policy,
     stateless_q,
 )
-from torchrl_marl_attack.evaluation import evaluate
+from torchrl_marl_attack.evaluation import evaluate, mean_ci, proportion_ci
 from torchrl_marl_attack.modules import AgentQNetwork, make_team_policy, team_env
 
 VICTIM = 1
@@ -91,10 +91,50 @@ def test_evaluate_reduces_the_attack_measures():
     assert summary["attacked_steps"] == result.attack["success"].numel() > 0
     # an attacked step happens only while the victim is alive, so never more than the battles' steps
     assert summary["attacked_steps"] <= int(result.lengths.sum())
-    for key in ("target_success_rate", "misclassification_rate", "mean_l1", "mean_l0", "mean_linf"):
-        assert key in summary
-    assert 0 <= summary["target_success_rate"] <= 1
     assert summary["mean_linf"] <= 0.5 + 1e-6
+    _check_summary_against_the_steps(result)
+
+
+def _check_summary_against_the_steps(result):
+    """Every attack figure of the summary, recomputed from ``result.attack``'s per-step tensors."""
+    summary, a = result.summary(), result.attack
+    steps = a["success"].numel()
+    assert all(a[k].shape == (steps,) for k in ("success", "misclassified", "crafted", "l0", "l1", "linf", "iterations"))
+    rate = lambda v: v.double().mean().item()  # noqa: E731
+    approx = lambda v: pytest.approx(v, rel=1e-9, abs=1e-12)  # noqa: E731
+    assert summary["attacked_steps"] == steps
+    assert summary["target_success_rate"] == approx(rate(a["success"]))
+    assert summary["misclassification_rate"] == approx(rate(a["misclassified"]))
+    assert summary["crafter_success_rate"] == approx(rate(a["crafted"]))
+    for name in ("l0", "l1", "linf", "iterations"):
+        assert summary[f"mean_{name}"] == approx(rate(a[name]))
+    changed = a["l0"] > 0
+    assert torch.equal(changed, a["l1"] > 0)  # an unchanged observation has L1 0, a changed one more
+    assert summary["changed_rate"] == approx(rate(changed))
+    assert summary["mean_l1_changed"] == approx(rate(a["l1"][changed]))
+    assert summary["mean_l1"] == approx(summary["changed_rate"] * summary["mean_l1_changed"])
+    assert summary["changed_rate_ci95"] == approx(list(proportion_ci(changed)[1:]))
+    assert summary["mean_l1_changed_ci95"] == approx(list(mean_ci(a["l1"][changed])[1:]))
+    assert summary["mean_l1_ci95"] == approx(list(mean_ci(a["l1"])[1:]))
+    assert summary["target_success_rate_ci95"] == approx(list(proportion_ci(a["success"])[1:]))
+    return changed
+
+
+def test_the_summary_separates_the_changed_observations():
+    """Random targets (sometimes the clean choice: success at L1 0) and a crafter that sends the clean
+    observation where it misses: mean_l1 counts those steps as 0, mean_l1_changed does not."""
+    env, qnet = _team(seed=5, n_envs=6)
+    crafter = JSMA(theta=0.3, max_iter=3, on_failure="clean")
+    env.set_seed(5)
+    result = evaluate(env, _attacked_policy(qnet, crafter, target=RandomTarget(VICTIM, seed=2)), episodes=6)
+    changed = _check_summary_against_the_steps(result)
+    a, summary = result.attack, result.summary()
+    assert changed.any() and (~changed).any()  # both kinds, so the two means differ
+    assert (~changed & a["success"]).any()  # the target was the clean choice: a success at L1 0
+    assert (~changed & ~a["crafted"]).any()  # a miss sent clean (on_failure="clean")
+    assert (a["l1"][~changed] == 0).all()
+    assert summary["mean_l1_changed"] > summary["mean_l1"]
+    assert 0 < summary["changed_rate"] < 1
 
 
 def test_dynamic_jsma_attack_reaches_targets_on_most_steps():

@@ -10,12 +10,14 @@ from torchrl_marl_attack.attacks.observation import (
 )
 
 from torchrl_marl_attack.attacks.factory import (
+    CRAFTER_OPTIONS,
     CRAFTERS,
     TARGET_POLICIES,
     make_crafter,
     make_direct_control_policy,
     make_target_policy,
 )
+from torchrl_marl_attack.attacks.spec import THREAT_MODELS, threat_model
 from torchrl_marl_attack.attacks.targets import (
     TARGET_KEY,
     VICTIM_MASK_KEY,
@@ -27,6 +29,6 @@ from torchrl_marl_attack.attacks.targets import (
     TargetPolicy,
 )
 
-__all__ = ["CRAFTERS", "make_crafter", "FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
+__all__ = ["CRAFTER_OPTIONS", "CRAFTERS", "make_crafter", "FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
            "make_observation_attack_policy", "stateless_q", "TARGET_POLICIES", "make_direct_control_policy", "make_target_policy", "TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
-           "TargetPolicy", "VICTIM_MASK_KEY"]
+           "TargetPolicy", "VICTIM_MASK_KEY", "THREAT_MODELS", "threat_model"]

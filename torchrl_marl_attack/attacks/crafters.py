@@ -19,7 +19,8 @@ iterations used.
 * :class:`JSMA`: the paper's pairwise, bidirectional saliency map with a fixed
   step ``theta`` on both features of the best pair;
 * :class:`DynamicJSMA`: d-JSMA, JSMA retried from the clean input with increasing
-  ``theta`` until it succeeds.
+  ``theta`` until it succeeds (``keep="first"``), or with every theta, keeping the
+  success of smallest L1 (``keep="cheapest"``).
 
 The victim acts by the argmax over its *legal* actions: pass its action mask
 (``action_mask`` [N, n_actions] bool) and success, the saliency's "other actions"
@@ -539,16 +540,38 @@ class DynamicJSMA(JSMA):
     """d-JSMA: JSMA with a dynamic step, retried from the clean input on failure.
 
     For each sample, try ``thetas[0]``; where it fails, retry from the clean input
-    with the next, larger theta, up to the last; a sample keeps its first (lowest
-    theta, cheapest) success, or, if every theta fails, its last attempt.
-    ``iterations`` counts the iterations of all attempts.
+    (never from the failed attempt) with the next, larger theta, up to the last. With
+    ``keep="first"`` (default) a sample keeps its first success, the one of the lowest
+    theta that succeeds (not always the smallest perturbation: a larger theta can
+    reach the target in fewer steps, with a smaller L1); with ``keep="cheapest"``
+    every theta is tried from the clean input and a sample keeps the success with the
+    smallest L1 (ties: the lower theta). A sample that no theta brings to the target
+    keeps its last attempt (the largest theta's). ``iterations`` sums the iterations
+    of every attempt the sample went through.
 
     Args:
         thetas: increasing steps to try (the paper starts low and raises theta).
         max_iter: iteration limit per attempt.
+        keep: ``"first"`` or ``"cheapest"`` (see above; ``"cheapest"`` runs every
+            theta on every sample, up to ``len(thetas)`` times the work).
+
+    Example:
+        >>> import torch
+        >>> torch.manual_seed(0)  # doctest: +ELLIPSIS
+        <torch._C.Generator object at ...>
+        >>> net = torch.nn.Sequential(torch.nn.Linear(6, 16), torch.nn.ReLU(), torch.nn.Linear(16, 4))
+        >>> x, target = torch.rand(64, 6) * 0.2, torch.randint(4, (64,))
+        >>> q = lambda z, index: net(z)
+        >>> first = DynamicJSMA(thetas=(0.1, 0.5, 0.9))(x, target, q)
+        >>> cheapest = DynamicJSMA(thetas=(0.1, 0.5, 0.9), keep="cheapest")(x, target, q)
+        >>> torch.equal(first.success, cheapest.success), bool((cheapest.l1 <= first.l1 + 1e-6).all())
+        (True, True)
     """
 
-    def __init__(self, thetas: Sequence[float] = (0.1, 0.3, 0.5, 0.7, 0.9), max_iter: int = 20, **kwargs):
+    KEEP = ("first", "cheapest")
+
+    def __init__(self, thetas: Sequence[float] = (0.1, 0.3, 0.5, 0.7, 0.9), max_iter: int = 20,
+                 keep: str = "first", **kwargs):
         thetas = [float(t) for t in thetas]
         if not thetas:
             raise ValueError("thetas must hold at least one step size, e.g. thetas=[0.1, 0.5, 0.9]")
@@ -556,10 +579,15 @@ class DynamicJSMA(JSMA):
             raise ValueError(f"every theta must be > 0, got {thetas}")
         if sorted(thetas) != thetas:
             raise ValueError(f"thetas must increase, got {thetas}")
+        if keep not in self.KEEP:
+            raise ValueError(f"keep must be one of {list(self.KEEP)}, got {keep!r}")
         super().__init__(theta=thetas[0], max_iter=max_iter, **kwargs)
         self.thetas = thetas
+        self.keep = keep
 
     def forward(self, x, target, q_fn, action_mask=None):
+        if self.keep == "cheapest":
+            return self._cheapest(x, target, q_fn, action_mask)
         x0 = x.detach()
         x_adv = x0.clone()
         success = torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
@@ -574,4 +602,28 @@ class DynamicJSMA(JSMA):
             success[todo] = won
             iterations[todo] += it
             todo = todo[~won]
+        return self._result(x_adv, x0, success, iterations)
+
+    def _cheapest(self, x, target, q_fn, action_mask=None):
+        x0 = x.detach()
+        N = x0.shape[0]
+        x_adv = x0.clone()
+        success = torch.zeros(N, dtype=torch.bool, device=x0.device)
+        best_l1 = torch.full((N,), torch.inf, dtype=x0.dtype, device=x0.device)
+        iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
+        todo = torch.arange(N, device=x0.device)
+        for theta in self.thetas:
+            if todo.numel() == 0:
+                break
+            xa, won, it = self.attempt(x0[todo], target[todo], reindex(q_fn, todo), theta,
+                                       None if action_mask is None else action_mask[todo])
+            iterations[todo] += it
+            l1 = (xa - x0[todo]).abs().sum(-1)
+            better = won & (l1 < best_l1[todo])  # strictly: a tie keeps the lower theta
+            take = better | ~success[todo]  # no success yet: the latest attempt
+            x_adv[todo[take]] = xa[take]
+            best_l1[todo[better]] = l1[better]
+            success[todo] |= won
+            # the clean input already wins (L1 0): no other theta can be cheaper
+            todo = todo[best_l1[todo] > 0]
         return self._result(x_adv, x0, success, iterations)

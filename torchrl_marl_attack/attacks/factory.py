@@ -15,7 +15,8 @@ from torchrl_marl_attack.attacks.targets import (
 )
 from torchrl_marl_attack.modules.qnet import make_team_policy
 
-__all__ = ["TARGET_POLICIES", "CRAFTERS", "make_target_policy", "make_direct_control_policy", "make_crafter"]
+__all__ = ["TARGET_POLICIES", "CRAFTERS", "CRAFTER_OPTIONS", "make_target_policy", "make_direct_control_policy",
+           "make_crafter"]
 
 #: Target-policy names accepted by :func:`make_target_policy` (and the recipes).
 TARGET_POLICIES = ("random", "lw", "qmix_worst", "ow", "owr")
@@ -60,45 +61,88 @@ def make_direct_control_policy(team, target: TargetPolicy | None) -> TensorDictS
 #: Crafter names accepted by :func:`make_crafter` (and the recipes).
 CRAFTERS = ("fgsm", "itfgsm", "jsma", "djsma")
 
+_COMMON_OPTIONS = {"continuous_only": False, "max_l0": None, "max_l1": None, "max_linf": None}
 
-def make_crafter(name: str, layout=None, continuous_only: bool = False, theta: float = 0.5,
-                 thetas=(0.1, 0.3, 0.5, 0.7, 0.9), epsilon: float = 0.5, step_size: float = 0.05,
-                 max_iter: int | None = None, max_l0: int | None = None, max_l1: float | None = None,
-                 max_linf: float | None = None, compile: bool = False, on_failure: str = "keep"):
-    """The crafter ``name`` with its options; every check before any battle.
+#: The options each crafter of :func:`make_crafter` takes, with their defaults: the one
+#: place where the crafters' defaults are set for the factory and the recipes. An option
+#: missing from a crafter's entry does not apply to it and is refused.
+#:
+#: * every crafter: ``continuous_only`` (perturb only the layout's continuous features,
+#:   the paper's variant), the budgets ``max_l0``, ``max_l1``, ``max_linf`` (None: no budget);
+#: * ``fgsm`` (untargeted): ``epsilon``;
+#: * ``itfgsm``: ``epsilon`` (the Linf radius), ``step_size``, ``max_iter`` (None:
+#:   ``epsilon / step_size + 1``), ``on_failure``;
+#: * ``jsma``: ``theta``, ``max_iter``, ``compile``, ``on_failure``;
+#: * ``djsma``: ``thetas`` (increasing, each tried from the clean input), ``keep``
+#:   (``"first"`` success or the ``"cheapest"`` in L1), ``max_iter`` (per theta),
+#:   ``compile``, ``on_failure``.
+CRAFTER_OPTIONS = {
+    "fgsm": {**_COMMON_OPTIONS, "epsilon": 0.5},
+    "itfgsm": {**_COMMON_OPTIONS, "epsilon": 0.5, "step_size": 0.05, "max_iter": None, "on_failure": "keep"},
+    "jsma": {**_COMMON_OPTIONS, "theta": 0.5, "max_iter": 20, "compile": False, "on_failure": "keep"},
+    "djsma": {**_COMMON_OPTIONS, "thetas": (0.1, 0.3, 0.5, 0.7, 0.9), "keep": "first", "max_iter": 20,
+              "compile": False, "on_failure": "keep"},
+}
 
-    Args:
-        name: one of :data:`CRAFTERS`: ``fgsm`` (untargeted, ``epsilon``), ``itfgsm``
-            (``epsilon``, ``step_size``), ``jsma`` (fixed ``theta``), ``djsma``
-            (increasing ``thetas``).
-        layout: the env's :class:`~torchrl_marl_attack.envs.ObservationLayout`, needed
-            for ``continuous_only``.
-        continuous_only: perturb only the continuous features (the paper's variant).
-        max_iter: iteration limit (JSMA family default 20; it-FGSM default from its
-            epsilon and step size).
-        max_l0, max_l1, max_linf: optional budgets, never exceeded.
-        compile: fuse JSMA's pair search with ``torch.compile``.
-        on_failure: ``keep`` (send the last attempt where the target was not reached)
-            or ``clean`` (send the clean observation there); targeted crafters only.
+# why an option another crafter takes does not apply here, where there is more to say than "it does not"
+_WHY_NOT = {("fgsm", "on_failure"): "fgsm is untargeted: it has no target to fail; "}
+
+
+def _resolve_options(name: str, options: dict) -> dict:
+    """``name``'s options: ``options`` over the defaults of :data:`CRAFTER_OPTIONS`, checked.
+
+    An option given as None is not set (its default is used) and is never refused,
+    so that a config may list every option of every crafter as ``null``; any other
+    option that ``name`` does not take is a ValueError (an unknown name always is,
+    even as None: a typo in a config should not pass unseen).
     """
     name = str(name).lower()
-    if name not in CRAFTERS:
+    if name not in CRAFTER_OPTIONS:
         raise ValueError(f"unknown crafter {name!r}; choose one of {list(CRAFTERS)}")
+    takes = CRAFTER_OPTIONS[name]
+    known = {k for opts in CRAFTER_OPTIONS.values() for k in opts}
+    for key, value in options.items():
+        if key not in known:
+            raise ValueError(f"unknown crafter option {key!r} for crafter {name!r}; {name} takes {sorted(takes)}")
+        if key not in takes and value is not None:
+            users = [c for c in CRAFTERS if key in CRAFTER_OPTIONS[c]]
+            raise ValueError(f"option {key!r} does not apply to crafter {name!r} ({_WHY_NOT.get((name, key), '')}"
+                             f"it is an option of {users}); {name} takes {sorted(takes)}")
+    return {**takes, **{k: v for k, v in options.items() if v is not None}}
+
+
+def make_crafter(name: str, layout=None, **options):
+    """The crafter ``name`` with its ``options``; every check before any battle.
+
+    Args:
+        name: one of :data:`CRAFTERS`: ``fgsm`` (untargeted), ``itfgsm``, ``jsma``
+            (fixed ``theta``), ``djsma`` (increasing ``thetas``).
+        layout: the env's :class:`~torchrl_marl_attack.envs.ObservationLayout`, needed
+            for ``continuous_only``.
+        **options: the options ``name`` takes, listed with their defaults in
+            :data:`CRAFTER_OPTIONS` (``max_iter``: JSMA family default 20, it-FGSM
+            default from its epsilon and step size; ``compile``: fuse JSMA's pair
+            search with ``torch.compile``; ``on_failure``: ``keep`` (send the last
+            attempt where the target was not reached) or ``clean`` (send the clean
+            observation there), targeted crafters only). An option given as None
+            takes its default; any other option the crafter does not take, and any
+            unknown name, is a ValueError that names the options it takes.
+
+    Example:
+        >>> make_crafter("jsma", theta=0.9, epsilon=None).theta     # None: not set
+        0.9
+        >>> make_crafter("fgsm", theta=0.9)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+            ...
+        ValueError: option 'theta' does not apply to crafter 'fgsm' ...; fgsm takes ['continuous_only', 'epsilon', ...]
+    """
+    name = str(name).lower()
+    opts = _resolve_options(name, options)
     feature_mask = None
-    if continuous_only:
+    if opts.pop("continuous_only"):
         if layout is None:
             raise ValueError("continuous_only needs the env's observation layout (env.layout)")
         feature_mask = layout.continuous_mask()
-    common = dict(feature_mask=feature_mask, max_l0=max_l0, max_l1=max_l1, max_linf=max_linf)
-    if name == "fgsm":
-        if on_failure != "keep":
-            raise ValueError(f"fgsm is untargeted, so on_failure={on_failure!r} has no meaning; "
-                             "use on_failure=keep or a targeted crafter (itfgsm, jsma, djsma)")
-        return FGSM(epsilon=epsilon, **common)
-    common["on_failure"] = on_failure
-    if name == "itfgsm":
-        return ItFGSM(epsilon=epsilon, step_size=step_size, max_iter=max_iter, **common)
-    jsma_iter = 20 if max_iter is None else max_iter
-    if name == "jsma":
-        return JSMA(theta=theta, max_iter=jsma_iter, compile=compile, **common)
-    return DynamicJSMA(thetas=list(thetas), max_iter=jsma_iter, compile=compile, **common)
+    if "thetas" in opts:
+        opts["thetas"] = list(opts["thetas"])
+    return {"fgsm": FGSM, "itfgsm": ItFGSM, "jsma": JSMA, "djsma": DynamicJSMA}[name](feature_mask=feature_mask, **opts)

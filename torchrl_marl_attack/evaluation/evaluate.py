@@ -80,7 +80,19 @@ class EvaluationResult:
                 "survival_rate_in_wins": alive[won].mean(0).tolist() if bool(won.any()) else None}
 
     def attack_summary(self) -> dict:
-        """Target-action success, misclassification and perturbation size per attacked step."""
+        """Target-action success, misclassification and perturbation size per attacked step.
+
+        Every rate and mean is over the attacked steps (each with a 95% interval in
+        ``<key>_ci95``): ``target_success_rate``, ``misclassification_rate``,
+        ``crafter_success_rate``, ``mean_l0``, ``mean_l1``, ``mean_linf``,
+        ``mean_iterations``. ``mean_l1`` counts as 0 every step whose observation was
+        left unchanged: where the target already was the victim's clean choice (a
+        success at no cost) and where a crafter with ``on_failure="clean"`` missed.
+        The size of the perturbations actually sent is ``mean_l1_changed``: the mean
+        L1 over the steps whose observation was changed (``l0 > 0``; NaN where none
+        was), and ``changed_rate`` is the share of attacked steps that were changed,
+        so that ``mean_l1 = changed_rate * mean_l1_changed``.
+        """
         if not self.attack:
             return {}
         a = self.attack
@@ -93,6 +105,11 @@ class EvaluationResult:
         for name in ("l0", "l1", "linf", "iterations"):
             m, lo, hi = mean_ci(a[name].float()) if steps else (float("nan"),) * 3
             out[f"mean_{name}"], out[f"mean_{name}_ci95"] = m, [lo, hi]
+        changed = a["l0"] > 0
+        p, lo, hi = proportion_ci(changed) if steps else (float("nan"),) * 3
+        out["changed_rate"], out["changed_rate_ci95"] = p, [lo, hi]
+        m, lo, hi = mean_ci(a["l1"][changed].float()) if bool(changed.any()) else (float("nan"),) * 3
+        out["mean_l1_changed"], out["mean_l1_changed_ci95"] = m, [lo, hi]
         return out
 
 
