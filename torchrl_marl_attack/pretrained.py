@@ -138,6 +138,85 @@ def warn_if_other_enemy_ai(meta: dict, env, path="checkpoint", stacklevel: int =
                       "plays the one it was trained against.", stacklevel=stacklevel)
 
 
+# ---------------------------------------------------------------- metadata checks
+#: The largest layer a checkpoint may declare. Metadata is read before any weight: a
+#: tampered size must be refused before it is allocated, not by the strict load after.
+MAX_LAYER_SIZE = 65_536
+
+
+def _field(meta: dict, key: str, path, kind, where: str = "", low: int = 1, high: int = MAX_LAYER_SIZE):
+    """``meta[key]`` checked for type (``int``: not bool; ``bool``: a real JSON boolean) and range."""
+    name = f"{where}{key}"
+    if key not in meta:
+        raise CheckpointMismatchError(f"{path}: metadata lacks {name!r}; not a checkpoint this library wrote")
+    value = meta[key]
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise CheckpointMismatchError(f"{path}: metadata {name}={value!r} must be true or false")
+        return value
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise CheckpointMismatchError(f"{path}: metadata {name}={value!r} must be an integer in [{low}, {high}]")
+    return value
+
+
+def _check_tensor_shapes(path, module: torch.nn.Module, prefix: str = "") -> None:
+    """The file's tensors (read from the header, not loaded) match ``module``'s, a model on the meta device."""
+    expected = {prefix + k: tuple(v.shape) for k, v in module.state_dict().items()}
+    with safe_open(str(path), framework="pt") as f:
+        stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys() if k.startswith(prefix)}
+    if stored != expected:
+        missing = sorted(set(expected) - set(stored))
+        extra = sorted(set(stored) - set(expected))
+        wrong = sorted(k for k in set(expected) & set(stored) if expected[k] != stored[k])
+        detail = "; ".join(x for x in (f"missing {missing}" if missing else "", f"unexpected {extra}" if extra else "",
+                                       ", ".join(f"{k} is {list(stored[k])}, metadata implies {list(expected[k])}"
+                                                 for k in wrong[:3])) if x)
+        raise CheckpointMismatchError(f"{path}: the weights do not match the network its metadata describes: {detail}")
+
+
+def _validated_team_meta(meta: dict, path) -> dict:
+    """Types and ranges of a team's metadata, then its tensor shapes, before anything is allocated."""
+    if not isinstance(meta.get("map"), str):
+        raise CheckpointMismatchError(f"{path}: metadata map={meta.get('map')!r} must be a map name")
+    q, m = meta.get("qnet"), meta.get("mixer")
+    if not isinstance(q, dict) or not isinstance(m, dict):
+        raise CheckpointMismatchError(f"{path}: metadata needs 'qnet' and 'mixer' objects")
+    for key in ("obs_dim", "n_actions", "n_agents", "hidden_size"):
+        _field(q, key, path, int, "qnet.")
+    _field(q, "recurrent", path, bool, "qnet.")
+    if m.get("kind") not in ("qmix", "vdn"):
+        raise CheckpointMismatchError(f"{path}: metadata mixer.kind={m.get('kind')!r} must be 'qmix' or 'vdn'")
+    _field(m, "state_dim", path, int, "mixer.")
+    _field(m, "embed_dim", path, int, "mixer.")
+    with torch.device("meta"):  # shapes only: nothing is allocated
+        qnet = AgentQNetwork(**{k: q[k] for k in ("obs_dim", "n_actions", "n_agents", "hidden_size", "recurrent")})
+        mixer = make_mixer(m["kind"], n_agents=q["n_agents"], state_dim=m["state_dim"], embed_dim=m["embed_dim"],
+                           device="meta")
+    _check_tensor_shapes(path, qnet, "qnet.")
+    _check_tensor_shapes(path, mixer, "mixer.")
+    return meta
+
+
+def _validated_adversary_meta(meta: dict, path) -> dict:
+    """Types and ranges of an adversary's metadata, then its tensor shapes, before anything is allocated."""
+    if not isinstance(meta.get("map"), str):
+        raise CheckpointMismatchError(f"{path}: metadata map={meta.get('map')!r} must be a map name")
+    _field(meta, "obs_dim", path, int)
+    _field(meta, "n_actions", path, int)
+    _field(meta, "victim", path, int, low=0)
+    if "state_dim" in meta:  # absent before the state-aware adversaries: the observation only
+        _field(meta, "state_dim", path, int, low=0)
+    cells = meta.get("num_cells")
+    if (not isinstance(cells, list) or not cells or len(cells) > 16
+            or any(isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= MAX_LAYER_SIZE for c in cells)):
+        raise CheckpointMismatchError(f"{path}: metadata num_cells={cells!r} must be a list of 1 to 16 layer sizes, "
+                                      f"each an integer in [1, {MAX_LAYER_SIZE}]")
+    with torch.device("meta"):
+        network = make_adversary_network(meta["obs_dim"], meta["n_actions"], cells, meta.get("state_dim", 0))
+    _check_tensor_shapes(path, network)
+    return meta
+
+
 def load_team(path, env=None, device="cpu") -> Team:
     """Loads a team checkpoint (never executing code from the file).
 
@@ -150,7 +229,7 @@ def load_team(path, env=None, device="cpu") -> Team:
     path = str(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path}")
-    meta = read_metadata(path)
+    meta = _validated_team_meta(read_metadata(path), path)
     if env is not None:
         check_compatible(meta, env, path)
     tensors = load_file(path, device=str(device))
@@ -263,6 +342,7 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
     meta = json.loads(raw)
     if meta.get("format") != ADVERSARY_FORMAT:
         raise ValueError(f"{path}: unsupported adversary format {meta.get('format')!r}")
+    _validated_adversary_meta(meta, path)
     if env is not None:
         problems = []
         if meta["map"] != env.map.name:
