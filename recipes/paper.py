@@ -38,11 +38,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evaluate import ATTACKS, run as evaluate_cell  # noqa: E402
+from evaluate import run as evaluate_cell  # noqa: E402
 from table1 import LABELS as T1_LABELS, LEARNED, PAPER as T1_PAPER, row_settings  # noqa: E402
 
 import torchrl_marl_attack as tma  # noqa: E402
-from torchrl_marl_attack.attacks import CRAFTERS, TARGET_POLICIES, make_crafter  # noqa: E402
+from torchrl_marl_attack.attacks import CRAFTERS, TARGET_POLICIES, THREAT_MODELS, make_crafter  # noqa: E402
 from torchrl_marl_attack.envs.maps import get_map  # noqa: E402
 from torchrl_marl_attack.pretrained import (  # noqa: E402
     PRETRAINED_ADVERSARIES,
@@ -54,6 +54,7 @@ from torchrl_marl_attack.pretrained import (  # noqa: E402
     resolve_team_path,
     trained_enemy_ai,
 )
+from torchrl_marl_attack.seeding import seed_record, stream_seed  # noqa: E402
 from torchrl_marl_attack.utils import atomic_json, atomic_write  # noqa: E402
 
 # The paper's numbers (2s3z, SMAC): Table 2 team win rates, Table 3 (reward reduction, mean L1).
@@ -62,6 +63,9 @@ PAPER_T2 = {"jsma 0.1": {"lw": 0.02, "ow": 0.83, "owr": 0.81}, "jsma 0.5": {"lw"
 PAPER_T3 = {"djsma+owr": (10.62, 8.33), "djsma+ow": (10.54, 9.01), "jsma0.9+lw": (9.78, 6.34),
             "jsma0.9+ow": (10.42, 9.62), "jsma0.9+owr": (10.43, 9.80), "itfgsm+lw": (8.36, 20.37)}
 PAPER_CLEAN_REWARD = 20.0
+#: every battle of the report comes from this seed stream (torchrl_marl_attack.seeding): never the
+#: battles the team and the adversaries were trained, evaluated in-run or selected on
+REPORT_STREAM = "report"
 
 
 @dataclass
@@ -124,8 +128,8 @@ def validate_grid(cfg: DictConfig, cells: list[Cell], map_name: str) -> None:
         raise ValueError("thetas and djsma_thetas are both empty: Table 2 needs at least one")
     layout = tma.make_env(spec.name, num_envs=1).layout
     for cell in cells:
-        if cell.attack not in ATTACKS:
-            raise ValueError(f"cell {cell.key}: unknown attack {cell.attack!r}; choose one of {list(ATTACKS)}")
+        if cell.attack not in THREAT_MODELS:
+            raise ValueError(f"cell {cell.key}: unknown attack {cell.attack!r}; choose one of {list(THREAT_MODELS)}")
         if cell.target is not None and cell.target not in TARGET_POLICIES:
             raise ValueError(f"cell {cell.key}: unknown target policy {cell.target!r}; "
                              f"choose one of {list(TARGET_POLICIES)}")
@@ -197,7 +201,7 @@ def signature(cfg: DictConfig, cell: Cell, team_path: str, adversaries: dict) ->
     adversary = adversaries.get(cell.adversary)
     return {"cell": asdict(cell), "team": team_path, "team_sha256": file_digest(team_path),
             "adversary": adversary, "adversary_sha256": file_digest(adversary),
-            "victim": int(cfg.victim), "seed": int(cfg.seed), "device": str(cfg.device)}
+            "victim": int(cfg.victim), "seed": int(cfg.seed), "stream": REPORT_STREAM, "device": str(cfg.device)}
 
 
 #: summary fields the report reads; a cell finished by an older version without them runs again
@@ -221,14 +225,11 @@ def run_cell(cfg: DictConfig, cell: Cell, out: Path, team_path: str, adversaries
     reused = finished_cell(folder, sig)
     if reused is not None:
         return reused, False
-    options = {"continuous_only": False, "theta": 0.5, "thetas": [0.1, 0.3, 0.5, 0.7, 0.9], "epsilon": 0.5,
-               "step_size": 0.05, "max_iter": None, "max_l0": None, "max_l1": None, "max_linf": None,
-               "compile": False, "on_failure": "keep"}
-    options.update(cell.options)
+    options = dict(cell.options)  # only the options the cell's crafter takes; make_crafter has the defaults
     cell_cfg = OmegaConf.create({
         "checkpoint": team_path, "map": None, "episodes": int(cell.episodes), "parallel": int(cell.episodes),
-        "seed": int(cfg.seed), "device": cfg.device, "threads": int(cfg.threads), "victim": int(cfg.victim),
-        "attack": cell.attack, "target": cell.target, "adversary": adversaries.get(cell.adversary),
+        "seed": int(cfg.seed), "stream": REPORT_STREAM, "device": cfg.device, "threads": int(cfg.threads),
+        "victim": int(cfg.victim), "attack": cell.attack, "target": cell.target, "adversary": adversaries.get(cell.adversary),
         "crafter": cell.crafter, "crafter_options": options, "output_dir": str(folder),
     })
     summary = evaluate_cell(cell_cfg)
@@ -355,7 +356,7 @@ def first_won_battle(team, env_name, seed, candidates=16) -> int:
     from torchrl_marl_attack.evaluation import evaluate
     from torchrl_marl_attack.modules import make_team_policy, team_env
 
-    env = tma.make_env(env_name, num_envs=candidates, seed=seed, enemy_ai=trained_enemy_ai(team.metadata))
+    env = tma.make_env(env_name, num_envs=candidates, seed=seed, stream=REPORT_STREAM, enemy_ai=trained_enemy_ai(team.metadata))
     won = evaluate(team_env(env, team.qnet), make_team_policy(team.qnet)).won
     return int(won.nonzero()[0, 0]) if won.any() else 0
 
@@ -366,7 +367,7 @@ def battle_gif(team, env_name, victim, policy, path, seed, index=0, candidates=1
     from torchrl_marl_attack.modules import team_env
     from torchrl.envs.utils import step_mdp
 
-    env = tma.make_env(env_name, num_envs=candidates, seed=seed, enemy_ai=trained_enemy_ai(team.metadata))
+    env = tma.make_env(env_name, num_envs=candidates, seed=seed, stream=REPORT_STREAM, enemy_ai=trained_enemy_ai(team.metadata))
     tenv = team_env(env, team.qnet)
     recorder = BattleRecorder(env.battle, env_index=index, victim=victim)
     td = tenv.reset()
@@ -442,7 +443,10 @@ def why_not(claim: str, res: dict, cfg) -> str:
 def report(cfg, res, meta, out) -> tuple[str, dict]:
     clean = res["t1/none"]["mean_return"]
     lines = ["# Two-step attack on one agent of a QMIX 2s3z team: our reproduction", "",
-             f"Command: `{meta['command']}` - seed {cfg.seed}, victim agent {cfg.victim}, device {cfg.device}, "
+             f"Command: `{meta['command']}` - seed {cfg.seed} of the {REPORT_STREAM!r} stream (battle generator "
+             f"seed {stream_seed(REPORT_STREAM, int(cfg.seed))}; training, in-run evaluation and checkpoint "
+             "selection use other streams), "
+             f"victim agent {cfg.victim}, device {cfg.device}, "
              f"{cfg.threads} threads; wall time {meta['wall_s'] / 60:.1f} min "
              f"({meta['cells_run']} cells run now, {meta['cells_reused']} reused from an earlier run).", "",
              f"Team: `{shown_path(meta['team'])}`; adversaries: "
@@ -640,6 +644,7 @@ def paper(cfg: DictConfig) -> dict:
     figure_gradient_heatmap(team, env, int(cfg.victim), out / "gradient_heatmap.png")
     meta = {"command": " ".join(["python recipes/paper.py"] + sys.argv[1:]), "team": team_path,
             "adversaries": adversaries, "cells_run": ran, "cells_reused": reused,
+            "seeds": seed_record(REPORT_STREAM, int(cfg.seed)),
             "versions": versions(), "platform": platform.platform()}
     if cfg.gif:
         from evaluate import build_attack
@@ -658,7 +663,8 @@ def paper(cfg: DictConfig) -> dict:
         won = battle_gif(team, map_name, int(cfg.victim), build_attack(gif_cfg, team, gif_env),
                          out / "battle_djsma_owr.gif", int(cfg.seed), index)
         meta["gif_attacked"] = "won" if won else "lost"
-        meta["gif_battle"] = f"battle {index} of 16 with seed {cfg.seed}, the first the clean team wins"
+        meta["gif_battle"] = (f"battle {index} of 16 with seed {cfg.seed} of the {REPORT_STREAM!r} stream, "
+                              "the first the clean team wins")
     meta["wall_s"] = time.perf_counter() - start
     text, derived = report(cfg, res, meta, out)
     result = {"meta": meta, "config": OmegaConf.to_container(cfg, resolve=True), "cells": res, "derived": derived,

@@ -46,6 +46,43 @@ def _cfg(tmp_path, team, advs, **kw):
     return cfg
 
 
+def _row(report: str, section: str, label: str) -> list[str]:
+    """The cells of the row that starts with ``label`` in the report's section ``## <section>...``."""
+    text = report.split(f"\n## {section}", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in text.splitlines() if line.startswith(f"| {label} |")]
+    assert len(rows) == 1, f"expected one row {label!r}, found {len(rows)}"
+    return [c.strip() for c in rows[0].strip("|").split("|")]
+
+
+def _first_number(text: str) -> float:
+    return float(text.split()[0].rstrip("%"))
+
+
+def _check_report_against_cells(report: str, written: dict) -> None:
+    """The numbers printed in REPORT.md recomputed from results.json's cells (Tables 1 and 3, the checks)."""
+    from table1 import LABELS
+
+    cells = written["cells"]
+    for name in ("none", "random", "lw", "owr", "absent"):  # Table 1: reward and win of each row
+        row = _row(report, "Table 1", LABELS[name])
+        assert _first_number(row[3]) == pytest.approx(round(cells[f"t1/{name}"]["mean_return"], 2))
+        assert _first_number(row[4]) == pytest.approx(round(100 * cells[f"t1/{name}"]["win_rate"], 1))
+    clean = cells["t1/none"]["mean_return"]
+    for name, key in (("djsma+owr", "t2/djsma+owr"), ("djsma+owr_obs", "t2/djsma+owr_obs")):  # Table 3
+        reduction = clean - cells[key]["mean_return"]
+        row = _row(report, "Table 3", name)
+        assert _first_number(row[3]) == pytest.approx(round(reduction, 2))
+        assert _first_number(row[4]) == pytest.approx(round(cells[key]["mean_l1"], 2))
+        assert written["derived"][name]["reward_reduction"] == pytest.approx(reduction)
+    checks = {c["claim"]: c for c in written["derived"]["checks"]}
+    # a check's verdict is the comparison it names, on this run's cells
+    assert checks["clean team >= 95% win"]["holds"] == (cells["t1/none"]["win_rate"] >= 0.95)
+    assert checks["OWR direct control <= 1% win"]["holds"] == (cells["t1/owr"]["win_rate"] <= 0.01)
+    assert checks["d-JSMA+OWR <= 1% win"]["holds"] == (cells["t2/djsma+owr"]["win_rate"] <= 0.01)
+    for check in checks.values():  # a failing claim gives its reason, a holding one none
+        assert bool(check["why_not"]) == (not check["holds"])
+
+
 def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path, capsys):
     from paper import paper
 
@@ -64,8 +101,7 @@ def test_paper_writes_the_report_and_reuses_finished_cells(tmp_path, capsys):
     assert written["cells"]["t2/djsma+owr"]["attacked_steps"] > 0
     assert not list(out.rglob("*.tmp"))
     assert "victim alive: all / wins" in report and "why not (from this run)" in report
-    for check in written["derived"]["checks"]:  # every claim that fails says why, from this run's cells
-        assert check["holds"] or check["why_not"]
+    _check_report_against_cells(report, written)
     # a second run reuses everything; a cell without its completion mark runs again, and so does
     # one an older version finished without a field the report reads
     (out / "cells" / "t2" / "jsma0.5+lw" / "cell.json").unlink()

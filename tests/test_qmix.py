@@ -221,7 +221,9 @@ def test_qmix_learns_an_easy_map_in_seconds(tmp_path, train_fn):
     # held-out battles: best.safetensors was chosen on the 'eval' stream, it is judged on the 'report' one
     env = tma.make_env("test_3m_vs_2m", num_envs=200, seed=0, stream="report")
     random_win = evaluate(env, RandomLegalPolicy(seed=0)).summary()["win_rate"]
-    summary = train_fn(_train_config(tmp_path))
+    # 16k steps: at 8k the outcome depends on the training battles (seeds 0-3 of the train stream: 26-100%);
+    # at 16k seeds 0, 2, 3 reached 100%, 100%, 93%
+    summary = train_fn(_train_config(tmp_path, total_steps=16000))
     assert random_win < 0.3
     assert summary["win_rate"] > random_win + 0.4
     team = load_team(tmp_path / "best.safetensors", env=env)

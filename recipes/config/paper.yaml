@@ -32,9 +32,15 @@ compile: true                # fuse JSMA's pair search with torch.compile
 gif: true                    # animated battles, clean and under d-JSMA+OWR
 output_dir: outputs/paper
 
+# Hydra writes nothing of its own: no run folder, no .hydra/, no log file (logs go to the console),
+# so a refused setting leaves nothing behind; the recipe creates output_dir when it writes its results
+defaults:
+  - _self_
+  - override hydra/job_logging: stdout
+
 hydra:
   run:
-    dir: ${output_dir}
+    dir: .
   output_subdir: null
   job:
     chdir: false

@@ -13,9 +13,15 @@ device: cpu
 threads: 2
 output_dir: outputs/table1
 
+# Hydra writes nothing of its own: no run folder, no .hydra/, no log file (logs go to the console),
+# so a refused setting leaves nothing behind; the recipe creates output_dir when it writes its results
+defaults:
+  - _self_
+  - override hydra/job_logging: stdout
+
 hydra:
   run:
-    dir: ${output_dir}
+    dir: .
   output_subdir: null
   job:
     chdir: false

@@ -56,9 +56,15 @@ output_dir: outputs/train_adversary/lambda${lambda_}_victim${victim}_seed${seed}
 resume: true
 checkpoint_interval: 25000
 
+# Hydra writes nothing of its own: no run folder, no .hydra/, no log file (logs go to the console),
+# so a refused setting leaves nothing behind; the recipe creates output_dir when it writes its results
+defaults:
+  - _self_
+  - override hydra/job_logging: stdout
+
 hydra:
   run:
-    dir: ${output_dir}
+    dir: .
   output_subdir: null
   job:
     chdir: false

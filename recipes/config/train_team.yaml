@@ -53,9 +53,15 @@ resume: true                # continue from output_dir/last.pt when it exists
 init_from: null             # start from a trained team checkpoint (fine-tuning)
 checkpoint_interval: 50000
 
+# Hydra writes nothing of its own: no run folder, no .hydra/, no log file (logs go to the console),
+# so a refused setting leaves nothing behind; the recipe creates output_dir when it writes its results
+defaults:
+  - _self_
+  - override hydra/job_logging: stdout
+
 hydra:
   run:
-    dir: ${output_dir}
+    dir: .
   output_subdir: null
   job:
     chdir: false

@@ -1,0 +1,71 @@
+"""Each training recipe's config: a bad value is refused before any battle or update, nothing written."""
+
+import sys
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+import torchrl_marl_attack as tma
+from torchrl_marl_attack.modules import AgentQNetwork, make_mixer
+from torchrl_marl_attack.pretrained import save_team
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+
+def _cfg(name, tmp_path, overrides):
+    cfg = OmegaConf.load(ROOT / "recipes" / "config" / f"{name}.yaml")
+    cfg.pop("hydra")
+    cfg.pop("defaults", None)
+    cfg.output_dir = str(tmp_path / "out")
+    for k, v in overrides.items():
+        OmegaConf.update(cfg, k, v, force_add=True)
+    return cfg
+
+
+TEAM_CASES = [
+    ({"map": "5m"}, KeyError, "unknown map .5m.; registered maps"),
+    ({"enemy_ai": "smart"}, ValueError, "enemy_ai must be one of"),
+    ({"env.num_envs": 0}, ValueError, "num_envs must be an integer >= 1, got 0"),
+    ({"mixer.kind": "attention"}, ValueError, "unknown mixer 'attention'"),
+    ({"init_from": "nope.safetensors"}, FileNotFoundError, "not found"),
+    ({"device": "tpu"}, ValueError, "invalid device 'tpu'"),
+]
+
+
+@pytest.mark.parametrize("override, error, message", TEAM_CASES, ids=[next(iter(o)) for o, _, _ in TEAM_CASES])
+def test_train_team_refuses_bad_settings(tmp_path, override, error, message):
+    from train_team import train
+
+    with pytest.raises(error, match=message):
+        train(_cfg("train_team", tmp_path, {"threads": 1, "env.num_envs": 2, **override}))
+    assert not (tmp_path / "out").exists()
+
+
+def _team(tmp_path):
+    env = tma.make_env("3m", num_envs=1)
+    s = env.observation_spec["state"].shape[-1]
+    save_team(tmp_path / "team.safetensors", AgentQNetwork(env.layout.size, env.n_actions, env.n_agents),
+              make_mixer("qmix", env.n_agents, s), map_name="3m", mixer_kind="qmix", state_dim=s)
+    return str(tmp_path / "team.safetensors")
+
+
+ADVERSARY_CASES = [
+    ({"victim": 3}, ValueError, r"victim 3 is outside the team of 3 agents \(valid: 0..2\)"),
+    ({"lambda_": -0.1}, ValueError, "lambda_ must be >= 0, got -0.1"),
+    ({"regulariser": "l2"}, ValueError, "regulariser must be 'softmax' or 'cost', got 'l2'"),
+    ({"optim.lr_end": 1.0}, ValueError, r"optim.lr_end=1.0 must lie in \[0, optim.lr="),
+    ({"team": "pretrained:qmix_9z"}, KeyError, "unknown pretrained team 'qmix_9z'"),
+    ({"enemy_ai": "smart"}, ValueError, "enemy_ai must be one of"),
+]
+
+
+@pytest.mark.parametrize("override, error, message", ADVERSARY_CASES, ids=[next(iter(o)) for o, _, _ in ADVERSARY_CASES])
+def test_train_adversary_refuses_bad_settings(tmp_path, override, error, message):
+    from train_adversary import train
+
+    settings = {"threads": 1, "env.num_envs": 2, "team": _team(tmp_path), **override}
+    with pytest.raises(error, match=message):
+        train(_cfg("train_adversary", tmp_path, settings))
+    assert not (tmp_path / "out").exists()
