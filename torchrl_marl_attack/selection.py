@@ -81,8 +81,9 @@ class Selection:
     chosen: str | None = None
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "criterion": self.criterion, **self.seeds,
-                "chosen": self.chosen, "candidates": [asdict(s) for s in self.scores]}
+        # candidates as given and by content hash; not by this machine's absolute path
+        return {"kind": self.kind, "criterion": self.criterion, **self.seeds, "chosen": self.chosen,
+                "candidates": [{k: v for k, v in asdict(s).items() if k != "path"} for s in self.scores]}
 
 
 def _sha256(path: str) -> str:
