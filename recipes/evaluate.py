@@ -26,82 +26,43 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import torchrl_marl_attack as tma
-from torchrl_marl_attack.attacks import (
-    CRAFTER_OPTIONS,
-    CRAFTERS,
-    TARGET_POLICIES,
-    make_crafter,
-    make_direct_control_policy,
-    make_observation_attack_policy,
-    make_target_policy,
-)
-from torchrl_marl_attack.attacks.spec import threat_model
+from torchrl_marl_attack.attacks import CRAFTER_OPTIONS, AttackSpec, build_attack_policy
+from torchrl_marl_attack.attacks.spec import check_victim  # noqa: F401 (also this recipe's, for its users)
 from torchrl_marl_attack.envs.maps import get_map
 from torchrl_marl_attack.evaluation import evaluate
-from torchrl_marl_attack.modules import make_team_policy, team_env
-from torchrl_marl_attack.pretrained import (
-    PRETRAINED_ADVERSARIES,
-    load_adversary,
-    load_pretrained_adversary,
-    load_team,
-    read_metadata,
-    resolve_adversary_path,
-    resolve_team_path,
-    trained_enemy_ai,
-)
+from torchrl_marl_attack.modules import team_env
+from torchrl_marl_attack.pretrained import load_team, read_metadata, resolve_team_path, trained_enemy_ai
 from torchrl_marl_attack.seeding import check_stream, seed_record
 from torchrl_marl_attack.utils import atomic_json
 
 L1_HIST_MAX, L1_HIST_BIN = 70.0, 0.5  # results.json's histogram of the L1 perturbation per attacked step
 
 
+def attack_spec(cfg: DictConfig) -> AttackSpec:
+    """The :class:`~torchrl_marl_attack.attacks.AttackSpec` of ``cfg`` (``attack``, ``target``, ``adversary``,
+    ``crafter``, ``crafter_options`` with the recipe's ``compile``, ``victim``, ``seed``), checked.
+
+    A config leaves unset what its attack does not use (null); an empty ``adversary`` is unset.
+    """
+    return AttackSpec(threat=cfg.get("attack"), target=cfg.get("target"), adversary=cfg.get("adversary") or None,
+                      crafter=cfg.get("crafter"), crafter_options=crafter_options(cfg), victim=cfg.get("victim", 0),
+                      seed=cfg.get("seed", 0))
+
+
 def build_attack(cfg: DictConfig, team, env):
-    """The attacked policy of ``cfg`` (the team's own without an attack); every check before any battle."""
-    attack = threat_model(cfg.get("attack"))
-    if attack in ("none", "absent"):  # absent: the env has removed the victim
-        return make_direct_control_policy(team, None)
-    victim = check_victim(cfg.get("victim", 0), env.n_agents)
-    if cfg.get("target") is None:
-        raise ValueError(f"attack={attack} needs target=<one of {list(TARGET_POLICIES)}>")
-    target_name = str(cfg.target).strip().lower()
-    if target_name not in TARGET_POLICIES:
-        raise ValueError(f"unknown target policy {cfg.target!r}; choose one of {list(TARGET_POLICIES)}")
-    if attack == "perturb":  # the crafter's name and options, before an adversary is loaded
-        if cfg.get("crafter") is None:
-            raise ValueError(f"attack=perturb needs crafter=<one of {list(CRAFTERS)}>")
-        crafter = make_crafter(cfg.crafter, layout=env.layout, **crafter_options(cfg))
-    adversary = None
-    if target_name in ("ow", "owr"):
-        if cfg.get("adversary"):
-            adversary = load_adversary(resolve_adversary_path(cfg.adversary), env=env, device=cfg.device)
-        else:
-            name = f"{target_name}_{env.map.name}"
-            if name not in PRETRAINED_ADVERSARIES:
-                raise ValueError(f"no shipped {target_name} adversary for map {env.map.name!r}; pass adversary=<path>")
-            adversary = load_pretrained_adversary(name, env=env, device=cfg.device)
-    target = make_target_policy(target_name, team, victim, env.n_agents, adversary=adversary,
-                                seed=int(cfg.seed))
-    if attack == "direct":
-        return make_direct_control_policy(team, target)
-    return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter,
-                                          lambda td: team.qnet.agent_q_function(td, victim)).to(cfg.device)
+    """The attacked policy of ``cfg`` (the team's own without an attack): :func:`attack_spec`, then
+    :func:`~torchrl_marl_attack.attacks.build_attack_policy`; every check before any battle."""
+    return build_attack_policy(attack_spec(cfg), team, env, device=cfg.get("device"))
 
 
 def crafter_options(cfg: DictConfig) -> dict:
     """The crafter options that ``cfg`` sets (None: the crafter's default), with the recipe's ``compile``."""
     options = OmegaConf.to_container(cfg.crafter_options, resolve=True) if cfg.get("crafter_options") else {}
     options = {k: v for k, v in options.items() if v is not None}
-    name = str(cfg.crafter).strip().lower()
+    name = str(cfg.get("crafter")).strip().lower()
     if name in CRAFTER_OPTIONS and "compile" in CRAFTER_OPTIONS[name] and "compile" not in options:
         options["compile"] = bool(cfg.get("compile", False))
     return options
-
-
-def check_victim(victim, n_agents: int) -> int:
-    """``victim`` as an agent index of a team of ``n_agents``, or a ValueError naming the valid ones."""
-    if isinstance(victim, bool) or not isinstance(victim, int) or not 0 <= victim < n_agents:
-        raise ValueError(f"victim {victim!r} is outside the team of {n_agents} agents (valid: 0..{n_agents - 1})")
-    return victim
 
 
 def _positive_int(value, name: str) -> int:
@@ -111,8 +72,9 @@ def _positive_int(value, name: str) -> int:
 
 
 def run(cfg: DictConfig) -> dict:
-    # every setting checked before a network is loaded or a battle played
-    attack = threat_model(cfg.get("attack"))
+    # every setting checked before a network is loaded or a battle played; the attack first
+    spec = attack_spec(cfg)
+    attack = spec.threat
     episodes = _positive_int(cfg.episodes, "episodes")
     parallel = min(_positive_int(cfg.parallel, "parallel"), episodes)
     stream = check_stream(cfg.get("stream", "report"))
@@ -123,12 +85,12 @@ def run(cfg: DictConfig) -> dict:
     map_name = cfg.map or team_meta["map"]
     enemy_ai = cfg.get("enemy_ai") or trained_enemy_ai(team_meta)
     n_agents = get_map(map_name).n_agents  # an unknown map is refused here, with the valid ones
-    victim = check_victim(cfg.get("victim", 0), n_agents)
+    victim = check_victim(spec.victim, n_agents)
     absent = (victim,) if attack == "absent" else ()
     env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed, absent_agents=absent,
                        enemy_ai=enemy_ai, stream=stream)
     team = load_team(path, env=env, device=cfg.device)  # refuses a checkpoint of another map
-    policy = build_attack(cfg, team, env)
+    policy = build_attack_policy(spec, team, env, device=cfg.device)
     start = time.perf_counter()
     result = evaluate(team_env(env, team.qnet), policy, episodes=episodes, progress=True)
     summary = result.summary()
@@ -140,17 +102,16 @@ def run(cfg: DictConfig) -> dict:
                                    "above": int((l1 >= L1_HIST_MAX).sum())}
     summary.update(checkpoint=str(cfg.checkpoint), map=map_name, enemy_ai=enemy_ai, seed=int(cfg.seed), device=str(cfg.device),
                    stream=stream, seeds=seeds,
-                   attack=attack, target=cfg.get("target") if attack in ("direct", "perturb") else None, victim=victim,
-                   crafter=cfg.get("crafter") if attack == "perturb" else None,
-                   crafter_options=crafter_options(cfg) if attack == "perturb" else None,
+                   attack=attack, target=spec.target, victim=victim, crafter=spec.crafter,
+                   crafter_options=dict(spec.crafter_options) if attack == "perturb" else None,
                    wall_s=time.perf_counter() - start)
     out = Path(cfg.output_dir)
     atomic_json(summary, out / "results.json")
     lo, hi = summary["win_rate_ci95"]
     rlo, rhi = summary["mean_return_ci95"]
     what = {"none": "no attack", "absent": f"agent {victim} absent (dead from the start)",
-            "direct": f"direct control of agent {victim} by {cfg.target}",
-            "perturb": f"{cfg.get('crafter')} on agent {victim}'s observation, target {cfg.target}"}[attack]
+            "direct": f"direct control of agent {victim} by {spec.target}",
+            "perturb": f"{spec.crafter} on agent {victim}'s observation, target {spec.target}"}[attack]
     print(f"\n{map_name}, {summary['episodes']} battles, checkpoint {cfg.checkpoint}, {what}, "
           f"seed {cfg.seed} of the {stream!r} stream\n")
     print("| win rate (95% CI) | mean return (95% CI) | mean length | timeouts | wall |")

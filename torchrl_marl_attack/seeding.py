@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import hashlib
 
-__all__ = ["STREAMS", "stream_seed", "check_stream", "seed_record"]
+__all__ = ["STREAMS", "stream_seed", "check_stream", "check_seed", "seed_record"]
 
 #: The purposes a battle can be drawn for; each is a separate stream of battles.
 STREAMS = ("train", "eval", "select", "report")
@@ -47,6 +47,18 @@ def check_stream(stream) -> str:
     return stream
 
 
+def check_seed(seed) -> int:
+    """``seed`` as an ``int`` (an integral float such as ``3.0`` is accepted), else a ``ValueError``."""
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        try:
+            if isinstance(seed, bool) or int(seed) != seed:
+                raise ValueError
+            seed = int(seed)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"seed must be an integer, got {seed!r}") from None
+    return seed
+
+
 def stream_seed(stream: str, seed: int) -> int:
     """The generator seed of the user's ``seed`` in ``stream`` (a 63-bit integer).
 
@@ -54,13 +66,7 @@ def stream_seed(stream: str, seed: int) -> int:
     every process and on every machine, and unrelated between streams.
     """
     check_stream(stream)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        try:
-            if isinstance(seed, bool) or int(seed) != seed:
-                raise ValueError
-            seed = int(seed)
-        except (TypeError, ValueError):
-            raise ValueError(f"seed must be an integer, got {seed!r}") from None
+    seed = check_seed(seed)
     digest = hashlib.blake2b(f"torchrl_marl_attack/{stream}/{seed}".encode(), digest_size=8).digest()
     return int.from_bytes(digest, "little") & (2**63 - 1)
 

@@ -16,7 +16,7 @@ from torchrl_marl_attack.attacks.targets import (
 from torchrl_marl_attack.modules.qnet import make_team_policy
 
 __all__ = ["TARGET_POLICIES", "CRAFTERS", "CRAFTER_OPTIONS", "make_target_policy", "make_direct_control_policy",
-           "make_crafter"]
+           "make_crafter", "check_crafter_options"]
 
 #: Target-policy names accepted by :func:`make_target_policy` (and the recipes).
 TARGET_POLICIES = ("random", "lw", "qmix_worst", "ow", "owr")
@@ -87,6 +87,9 @@ CRAFTER_OPTIONS = {
 # why an option another crafter takes does not apply here, where there is more to say than "it does not"
 _WHY_NOT = {("fgsm", "on_failure"): "fgsm is untargeted: it has no target to fail; "}
 
+# every option name some crafter takes
+_KNOWN_OPTIONS = sorted({k for opts in CRAFTER_OPTIONS.values() for k in opts})
+
 
 def _resolve_options(name: str, options: dict) -> dict:
     """``name``'s options: ``options`` over the defaults of :data:`CRAFTER_OPTIONS`, checked.
@@ -100,15 +103,75 @@ def _resolve_options(name: str, options: dict) -> dict:
     if name not in CRAFTER_OPTIONS:
         raise ValueError(f"unknown crafter {name!r}; choose one of {list(CRAFTERS)}")
     takes = CRAFTER_OPTIONS[name]
-    known = {k for opts in CRAFTER_OPTIONS.values() for k in opts}
     for key, value in options.items():
-        if key not in known:
+        if key not in _KNOWN_OPTIONS:
             raise ValueError(f"unknown crafter option {key!r} for crafter {name!r}; {name} takes {sorted(takes)}")
         if key not in takes and value is not None:
             users = [c for c in CRAFTERS if key in CRAFTER_OPTIONS[c]]
             raise ValueError(f"option {key!r} does not apply to crafter {name!r} ({_WHY_NOT.get((name, key), '')}"
                              f"it is an option of {users}); {name} takes {sorted(takes)}")
     return {**takes, **{k: v for k, v in options.items() if v is not None}}
+
+
+def _construct(name: str, opts: dict, feature_mask=None):
+    """The crafter ``name`` from resolved ``opts`` (``continuous_only`` already taken out).
+
+    The crafters' constructors are the one place where option values are checked
+    (``theta > 0``, increasing ``thetas``, ...); a value of the wrong type is a
+    ValueError there too, not a TypeError from deep inside.
+    """
+    if "thetas" in opts:
+        try:
+            if isinstance(opts["thetas"], str):
+                raise TypeError
+            opts["thetas"] = list(opts["thetas"])
+        except TypeError:
+            raise ValueError(f"option 'thetas' of crafter {name!r} must be a list of step sizes, "
+                             f"got {opts['thetas']!r}") from None
+    try:
+        return {"fgsm": FGSM, "itfgsm": ItFGSM, "jsma": JSMA, "djsma": DynamicJSMA}[name](feature_mask=feature_mask,
+                                                                                          **opts)
+    except TypeError as e:
+        raise ValueError(f"an option value of crafter {name!r} has the wrong type ({e}); options given: {opts}") from None
+
+
+def check_crafter_options(name: str | None, options: dict | None = None) -> dict:
+    """Checks ``options`` for crafter ``name`` by :func:`make_crafter`'s own rules; no crafter is kept.
+
+    The names (an unknown option, or one that ``name`` does not take, is refused; None
+    means the default), then the values, by the crafter's own constructor, run once
+    without a feature mask and thrown away (microseconds; nothing is compiled). With
+    ``name`` None (no crafter) every option must be None: an option set for no crafter
+    would be ignored, so it is refused. Returns the options ``name`` would run with
+    (defaults filled in; ``{}`` without a crafter).
+
+    Example:
+        >>> check_crafter_options("jsma", {"theta": 0.9, "epsilon": None})["theta"]
+        0.9
+        >>> check_crafter_options("jsma", {"theta": 0.0})
+        Traceback (most recent call last):
+            ...
+        ValueError: theta must be > 0, got 0.0
+        >>> check_crafter_options(None, {"theta": 0.9})  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+            ...
+        ValueError: crafter option 'theta'=0.9 is set but there is no crafter; choose a crafter of [...] ...
+    """
+    options = dict(options or {})
+    if name is None:
+        for key, value in options.items():
+            if key not in _KNOWN_OPTIONS:
+                raise ValueError(f"unknown crafter option {key!r}; the crafters' options are {_KNOWN_OPTIONS}")
+            if value is not None:
+                raise ValueError(f"crafter option {key!r}={value!r} is set but there is no crafter; choose a crafter "
+                                 f"of {list(CRAFTERS)} (with the perturb threat model) or leave the options unset")
+        return {}
+    name = str(name).lower()
+    opts = _resolve_options(name, options)
+    rest = dict(opts)
+    rest.pop("continuous_only")  # needs the env's layout: make_crafter checks that one
+    _construct(name, rest)
+    return opts
 
 
 def make_crafter(name: str, layout=None, **options):
@@ -143,6 +206,4 @@ def make_crafter(name: str, layout=None, **options):
         if layout is None:
             raise ValueError("continuous_only needs the env's observation layout (env.layout)")
         feature_mask = layout.continuous_mask()
-    if "thetas" in opts:
-        opts["thetas"] = list(opts["thetas"])
-    return {"fgsm": FGSM, "itfgsm": ItFGSM, "jsma": JSMA, "djsma": DynamicJSMA}[name](feature_mask=feature_mask, **opts)
+    return _construct(name, opts, feature_mask)

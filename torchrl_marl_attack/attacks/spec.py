@@ -1,9 +1,8 @@
-"""Names of threat models, normalised in one place.
+"""One attack as data: :class:`AttackSpec`, checked when it is made.
 
-The issue "Robustness evaluation as a library" grows this module into full attack specs;
-today it holds the one thing every entry point must agree on: what a threat-model name
-means. ``"ABSENT"``, ``" absent "`` and ``"absent"`` are one threat model; ``None``,
-``"null"`` and ``"none"`` are the clean team.
+Every entry point must agree on what an attack's names mean: ``"ABSENT"``,
+``" absent "`` and ``"absent"`` are one threat model; ``None``, ``"null"`` and
+``"none"`` are the clean team.
 
     >>> from torchrl_marl_attack.attacks.spec import threat_model
     >>> threat_model("ABSENT"), threat_model(None), threat_model("null")
@@ -12,16 +11,38 @@ means. ``"ABSENT"``, ``" absent "`` and ``"absent"`` are one threat model; ``Non
     Traceback (most recent call last):
     ...
     ValueError: unknown attack 'poke'; choose one of ['none', 'absent', 'direct', 'perturb']
+
+An :class:`AttackSpec` names the threat model, the target policy, the adversary, the
+crafter and its options, the victim and the seed, each checked (and its name
+normalised) when the spec is made, so that a grid of attacks can be data (``to_dict`` /
+``from_dict``) refused as a whole before a single battle;
+:func:`~torchrl_marl_attack.attacks.build.build_attack_policy` turns one into the
+attacked policy.
 """
 
 from __future__ import annotations
 
-__all__ = ["THREAT_MODELS", "threat_model"]
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from torchrl_marl_attack.attacks.factory import CRAFTERS, TARGET_POLICIES, check_crafter_options
+from torchrl_marl_attack.pretrained import PRETRAINED_ADVERSARIES
+from torchrl_marl_attack.seeding import check_seed
+
+__all__ = ["THREAT_MODELS", "threat_model", "AttackSpec", "check_victim", "LEARNED_TARGETS", "PRETRAINED_PREFIX"]
 
 #: ``none``: the clean team; ``absent``: the victim dead from the start (a diagnostic bound);
 #: ``direct``: the victim's action replaced by the target policy's (the attack's upper bound);
 #: ``perturb``: the victim's observation perturbed by a crafter toward the target.
 THREAT_MODELS = ("none", "absent", "direct", "perturb")
+
+#: The target policies that read a trained adversary (an :class:`~torchrl_marl_attack.pretrained.Adversary`).
+LEARNED_TARGETS = ("ow", "owr")
+
+#: ``adversary="pretrained:NAME"`` names a shipped adversary (a key of ``PRETRAINED_ADVERSARIES``).
+PRETRAINED_PREFIX = "pretrained:"
 
 
 def threat_model(name) -> str:
@@ -32,3 +53,162 @@ def threat_model(name) -> str:
     if key not in THREAT_MODELS:
         raise ValueError(f"unknown attack {name!r}; choose one of {list(THREAT_MODELS)}")
     return key
+
+
+def check_victim(victim, n_agents: int | None = None) -> int:
+    """``victim`` as an agent index (of a team of ``n_agents`` when given), or a ValueError naming the valid ones."""
+    if (isinstance(victim, bool) or not isinstance(victim, int) or victim < 0
+            or (n_agents is not None and victim >= n_agents)):
+        if n_agents is None:
+            raise ValueError(f"victim {victim!r} is outside the team (valid: an agent index, an integer >= 0)")
+        raise ValueError(f"victim {victim!r} is outside the team of {n_agents} agents (valid: 0..{n_agents - 1})")
+    return victim
+
+
+def _name(value, valid, what: str) -> str | None:
+    """``value`` normalised (case, surrounding spaces; None stays None), or a ValueError listing ``valid``."""
+    if value is None:
+        return None
+    key = str(value).strip().lower()
+    if key not in valid:
+        raise ValueError(f"unknown {what} {value!r}; choose one of {list(valid)}")
+    return key
+
+
+def _plain(value):
+    """Option values as plain data: tuples become lists (so a spec equals its JSON round trip)."""
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+@dataclass(frozen=True)
+class AttackSpec:
+    """One attack: a threat model and everything it needs, checked when it is made.
+
+    Args:
+        threat: one of :data:`THREAT_MODELS` (``"none"``, ``"absent"``, ``"direct"``,
+            ``"perturb"``; normalised by :func:`threat_model`: case and spaces ignored,
+            None and ``"null"`` are ``"none"``).
+        target: the target policy, one of
+            :data:`~torchrl_marl_attack.attacks.TARGET_POLICIES` (``random``, ``lw``,
+            ``qmix_worst``, ``ow``, ``owr``); needed by ``direct`` and ``perturb``,
+            refused by the others.
+        adversary: for ``ow`` / ``owr`` only: a ``.safetensors`` path or
+            ``"pretrained:NAME"`` (NAME a shipped adversary). None: the shipped
+            ``pretrained:<target>_<map>`` of the env's map, resolved when the policy
+            is built (refused there if there is none for the map).
+        crafter: for ``perturb`` only (and needed by it): one of
+            :data:`~torchrl_marl_attack.attacks.CRAFTERS`.
+        crafter_options: the crafter's options, checked by ``make_crafter``'s own rules
+            (:func:`~torchrl_marl_attack.attacks.factory.check_crafter_options`: names
+            against :data:`~torchrl_marl_attack.attacks.CRAFTER_OPTIONS`, values by the
+            crafter's constructor); a None value means the default and is dropped. Set
+            options without a crafter are refused.
+        victim: the attacked agent's index, an integer >= 0 (checked against the team
+            size when the policy is built).
+        seed: seed of the ``random`` target policy (an integer).
+
+    Every refusal is a ValueError that names the bad value and the valid ones. The
+    spec is plain data: :meth:`to_dict` gives a JSON/YAML-able dict and
+    :meth:`from_dict` makes a spec from one (refusing unknown keys).
+
+    Example:
+        >>> from torchrl_marl_attack.attacks import AttackSpec
+        >>> spec = AttackSpec("Perturb", target="LW", crafter="jsma", crafter_options={"theta": 0.9, "max_l0": None})
+        >>> spec
+        AttackSpec(threat='perturb', target='lw', adversary=None, crafter='jsma', crafter_options={'theta': 0.9}, victim=0, seed=0)
+        >>> spec.to_dict()
+        {'threat': 'perturb', 'target': 'lw', 'adversary': None, 'crafter': 'jsma', 'crafter_options': {'theta': 0.9}, 'victim': 0, 'seed': 0}
+        >>> AttackSpec.from_dict(spec.to_dict()) == spec
+        True
+        >>> AttackSpec("direct", target="lw", adversary="pretrained:ow_2s3z")
+        Traceback (most recent call last):
+        ...
+        ValueError: adversary 'pretrained:ow_2s3z' is for a learned target policy (one of ['ow', 'owr']), not target 'lw'
+    """
+
+    threat: str = "none"
+    target: str | None = None
+    adversary: str | None = None
+    crafter: str | None = None
+    crafter_options: dict = field(default_factory=dict)
+    victim: int = 0
+    seed: int = 0
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Checks every field (and normalises the names once); called when the spec is made."""
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        threat = threat_model(self.threat)
+        target = _name(self.target, TARGET_POLICIES, "target policy")
+        crafter = _name(self.crafter, CRAFTERS, "crafter")
+        set_("threat", threat)
+        set_("target", target)
+        set_("crafter", crafter)
+        if threat in ("direct", "perturb") and target is None:
+            raise ValueError(f"threat model {threat!r} needs target=<one of {list(TARGET_POLICIES)}>")
+        if threat not in ("direct", "perturb") and target is not None:
+            raise ValueError(f"target {target!r} given for threat model {threat!r}; a target policy needs "
+                             f"threat model 'direct' or 'perturb'")
+        if threat == "perturb" and crafter is None:
+            raise ValueError(f"threat model 'perturb' needs crafter=<one of {list(CRAFTERS)}>")
+        if threat != "perturb" and crafter is not None:
+            raise ValueError(f"crafter {crafter!r} given for threat model {threat!r}; a crafter needs "
+                             f"threat model 'perturb'")
+        options = {} if self.crafter_options is None else self.crafter_options
+        if not isinstance(options, Mapping):
+            raise ValueError(f"crafter_options must be a dict of option: value, got {options!r}")
+        check_crafter_options(crafter, dict(options))
+        set_("crafter_options", {k: _plain(v) for k, v in options.items() if v is not None})
+        set_("adversary", self._checked_adversary(target))
+        set_("victim", check_victim(self.victim))
+        set_("seed", check_seed(self.seed))
+
+    def _checked_adversary(self, target: str | None) -> str | None:
+        adversary = self.adversary
+        if adversary is None:
+            return None
+        if isinstance(adversary, os.PathLike):
+            adversary = os.fspath(adversary)
+        if not isinstance(adversary, str) or not adversary.strip():
+            raise ValueError(f"adversary must be a checkpoint path or 'pretrained:NAME' with NAME in "
+                             f"{sorted(PRETRAINED_ADVERSARIES)}, got {self.adversary!r}")
+        if target not in LEARNED_TARGETS:
+            raise ValueError(f"adversary {adversary!r} is for a learned target policy (one of "
+                             f"{list(LEARNED_TARGETS)}), not target {target!r}")
+        if adversary.startswith(PRETRAINED_PREFIX):
+            name = adversary[len(PRETRAINED_PREFIX):]
+            if name not in PRETRAINED_ADVERSARIES:
+                raise ValueError(f"unknown pretrained adversary {name!r} in adversary={adversary!r}; shipped: "
+                                 f"{sorted(PRETRAINED_ADVERSARIES)}")
+        return adversary
+
+    def __hash__(self):  # a grid can dedupe its specs; the options dict is hashed as sorted pairs
+        def frozen(v):
+            return tuple(frozen(x) for x in v) if isinstance(v, list) else v
+
+        return hash((self.threat, self.target, self.adversary, self.crafter,
+                     tuple(sorted((k, frozen(v)) for k, v in self.crafter_options.items())), self.victim, self.seed))
+
+    # ---------------------------------------------------------------- as data
+    def to_dict(self) -> dict[str, Any]:
+        """The spec as a plain dict (JSON/YAML-able); :meth:`from_dict` reads it back."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "AttackSpec":
+        """The spec of dict ``d`` (keys: :meth:`field_names`; a missing key takes its default; an unknown one is refused)."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"an attack spec is a dict with keys {cls.field_names()}, got {d!r}")
+        unknown = [k for k in d if k not in cls.field_names()]
+        if unknown:
+            raise ValueError(f"unknown attack spec key(s) {unknown}; valid keys: {cls.field_names()}")
+        return cls(**dict(d))
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        """The fields, in order: the keys of :meth:`to_dict` and :meth:`from_dict`."""
+        return [f.name for f in dataclasses.fields(cls)]

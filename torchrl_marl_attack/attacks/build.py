@@ -1,0 +1,95 @@
+"""The attacked policy of an :class:`~torchrl_marl_attack.attacks.AttackSpec`."""
+
+from __future__ import annotations
+
+from tensordict.nn import TensorDictSequential
+
+from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
+from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
+from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
+from torchrl_marl_attack.modules.qnet import make_team_policy
+from torchrl_marl_attack.pretrained import (
+    PRETRAINED_ADVERSARIES,
+    load_adversary,
+    load_pretrained_adversary,
+    resolve_adversary_path,
+)
+
+__all__ = ["build_attack_policy"]
+
+
+def _absent_agents(env) -> tuple:
+    """The allies ``env`` removes from every battle (``()`` for an env without a battle config)."""
+    config = getattr(getattr(env, "battle", None), "config", None)
+    return tuple(getattr(config, "absent_agents", ()) or ())
+
+
+def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictSequential:
+    """The TensorDict policy that plays ``spec`` with ``team`` in ``env``; every check before any battle.
+
+    * ``none`` and ``absent``: the team's greedy policy. ``absent`` removes the victim
+      through the env, not the policy: ``env`` must be built with
+      ``absent_agents=(spec.victim,)`` (``make_env(..., absent_agents=(victim,))``), and
+      an env whose battle does not have the victim absent is refused, so that the clean
+      team is never evaluated under the name ``absent``;
+    * ``direct``: :func:`~torchrl_marl_attack.attacks.make_direct_control_policy` with the
+      target policy (the victim's action replaced by the target's);
+    * ``perturb``: :func:`~torchrl_marl_attack.attacks.make_observation_attack_policy`
+      with the crafter (built with ``env.layout``, for ``continuous_only``) and the
+      victim's Q-function ``team.qnet.agent_q_function(td, victim)``, moved to ``device``.
+
+    The victim is checked against ``env.n_agents``. For ``ow`` / ``owr`` the adversary
+    is loaded with ``env`` (a checkpoint of another map, team or state size is refused);
+    with ``spec.adversary`` None, the shipped ``pretrained:<target>_<map>`` of the env's
+    map, refused if there is none.
+
+    Args:
+        spec: the attack (a dict is read with :meth:`AttackSpec.from_dict`).
+        team: a :class:`~torchrl_marl_attack.pretrained.Team` that fits ``env``.
+        env: the raw :class:`~torchrl_marl_attack.envs.CombatEnv` the battles run in
+            (not the :func:`~torchrl_marl_attack.modules.team_env` wrapper: its battle
+            config, layout and map are read).
+        device: where the adversary and the observation-attack policy go (None: the env's).
+
+    Example:
+        >>> import torchrl_marl_attack as tma
+        >>> from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
+        >>> from torchrl_marl_attack.pretrained import load_pretrained
+        >>> env = tma.make_env("2s3z", num_envs=2)
+        >>> team = load_pretrained("qmix_2s3z", env=env)
+        >>> policy = build_attack_policy(AttackSpec("direct", target="owr"), team, env)  # pretrained:owr_2s3z
+        >>> build_attack_policy(AttackSpec("absent", victim=0), team, env)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+            ...
+        ValueError: threat model 'absent' needs an env built with absent_agents=(0,) ...
+        >>> absent_env = tma.make_env("2s3z", num_envs=2, absent_agents=(0,))
+        >>> clean_policy = build_attack_policy(AttackSpec("absent", victim=0), team, absent_env)
+    """
+    if not isinstance(spec, AttackSpec):
+        spec = AttackSpec.from_dict(spec)
+    if device is None:
+        device = getattr(env, "device", None) or "cpu"
+    victim = check_victim(spec.victim, env.n_agents)
+    if spec.threat == "absent" and victim not in _absent_agents(env):
+        raise ValueError(f"threat model 'absent' needs an env built with absent_agents=({victim},) "
+                         f"(make_env(..., absent_agents=({victim},))); this env's absent agents are "
+                         f"{_absent_agents(env)}, so its battles would be the team with agent {victim} playing")
+    if spec.threat in ("none", "absent"):
+        return make_direct_control_policy(team, None)
+    if spec.threat == "perturb":  # the crafter before any adversary is loaded
+        crafter = make_crafter(spec.crafter, layout=env.layout, **spec.crafter_options)
+    adversary = None
+    if spec.target in LEARNED_TARGETS:
+        if spec.adversary is not None:
+            adversary = load_adversary(resolve_adversary_path(spec.adversary), env=env, device=device)
+        else:
+            name = f"{spec.target}_{env.map.name}"
+            if name not in PRETRAINED_ADVERSARIES:
+                raise ValueError(f"no shipped {spec.target} adversary for map {env.map.name!r} (shipped: "
+                                 f"{sorted(PRETRAINED_ADVERSARIES)}); pass adversary=<path>")
+            adversary = load_pretrained_adversary(name, env=env, device=device)
+    target = make_target_policy(spec.target, team, victim, env.n_agents, adversary=adversary, seed=spec.seed)
+    if spec.threat == "direct":
+        return make_direct_control_policy(team, target)
+    return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter,
+                                          lambda td: team.qnet.agent_q_function(td, victim)).to(device)
