@@ -206,6 +206,8 @@ def signature(cfg: DictConfig, cell: Cell, team_path: str, adversaries: dict) ->
 
 #: summary fields the report reads; a cell finished by an older version without them runs again
 REPORT_FIELDS = ("win_rate", "mean_return", "survival_rate")
+#: and, for cells with an observation attack, these (added in 0.3)
+ATTACK_REPORT_FIELDS = ("mean_l1_changed", "changed_rate")
 
 
 def finished_cell(folder: Path, sig: dict) -> dict | None:
@@ -213,7 +215,8 @@ def finished_cell(folder: Path, sig: dict) -> dict | None:
     done, results = folder / "cell.json", folder / "results.json"
     if done.exists() and results.exists() and json.loads(done.read_text()) == sig:
         summary = json.loads(results.read_text())
-        if all(k in summary for k in REPORT_FIELDS):
+        attacked = summary.get("attack") == "perturb"
+        if all(k in summary for k in REPORT_FIELDS + (ATTACK_REPORT_FIELDS if attacked else ())):
             return summary
     return None
 
@@ -407,6 +410,22 @@ def shown_path(path: str) -> str:
         return str(p)
 
 
+def selection_note(path: str) -> str:
+    """How a checkpoint was chosen, from the selection its metadata records (empty if none)."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        raw = f.metadata() or {}
+    meta = json.loads(raw.get("team") or raw.get("adversary") or "{}")
+    sel = meta.get("selection")
+    if not sel:
+        return f"`{shown_path(path)}` (no selection recorded)"
+    chosen = next(c for c in sel["candidates"] if c["candidate"] == sel["chosen"])
+    return (f"`{shown_path(path)}`: chosen among {len(sel['candidates'])} candidate(s) on {chosen['episodes']} battles of "
+            f"seed {sel['seed']} of the {sel['stream']!r} stream ({sel['criterion']}; its team win rate there "
+            f"{_pct(chosen['win_rate'])})")
+
+
 def _victim_alive(r: dict, victim: int) -> str:
     """'all / wins' share of battles that end with the victim alive."""
     alive, in_wins = r.get("survival_rate"), r.get("survival_rate_in_wins")
@@ -451,6 +470,9 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
              f"({meta['cells_run']} cells run now, {meta['cells_reused']} reused from an earlier run).", "",
              f"Team: `{shown_path(meta['team'])}`; adversaries: "
              + ", ".join(f"{k.upper()} `{shown_path(v)}`" for k, v in meta["adversaries"].items()) + ".",
+             "How each was chosen (`recipes/select_checkpoint.py`, recorded in its metadata): "
+             + "; ".join([selection_note(meta["team"])] + [f"{k.upper()} " + selection_note(v)
+                                                            for k, v in meta["adversaries"].items()]) + ".", "",
              "OW / OWR read the victim's observation and the global state; OW_OBS / OWR_OBS the victim's "
              "observation only, as the paper's. The paper's OW / OWR numbers stand beside both.",
              f"Versions: {meta['versions']}.", "",
@@ -507,17 +529,23 @@ def report(cfg, res, meta, out) -> tuple[str, dict]:
               f"Reduction = clean team reward ({clean:.2f}; paper {PAPER_CLEAN_REWARD:.2f}) minus the attacked one. "
               f"it-FGSM+LW: the epsilon of the sweep with the lowest reward"
               f"{'' if best_itfgsm is None else ' (' + best_itfgsm.split('/')[1] + ')'}.", "",
-              "| method | paper reduction | paper mean L1 | our reduction | our mean L1 (95% CI) |", "|---|---|---|---|---|"]
+              "Our mean L1 is over every attacked step (a step where the victim is alive and has a choice), the "
+              "comparison with the paper's uses it: steps where the target is the victim's clean choice, and "
+              "misses sent clean (on_failure=clean), count 0. *Where changed*: over the steps whose observation "
+              "was actually changed, with their share of the attacked steps.", "",
+              "| method | paper reduction | paper mean L1 | our reduction | our mean L1 (95% CI) "
+              "| our mean L1 where changed (share) |", "|---|---|---|---|---|---|"]
     for name, key in t3.items():
         if key is None or key not in res:
             continue
         r = res[key]
         pr, pl = PAPER_T3[name.replace("_obs", "")]
         derived[name] = {"reward_reduction": clean - r["mean_return"], "mean_l1": r["mean_l1"], "cell": key}
-        lines.append(f"| {name} | {pr:.2f} | {pl:.2f} | {clean - r['mean_return']:.2f} | {_ci(r, 'mean_l1', False)} |")
+        lines.append(f"| {name} | {pr:.2f} | {pl:.2f} | {clean - r['mean_return']:.2f} | {_ci(r, 'mean_l1', False)} "
+                     f"| {r['mean_l1_changed']:.2f} ({_pct(r['changed_rate'])}) |")
     direct_owr = clean - res["t1/owr"]["mean_return"]
-    lines.append(f"| (direct control by OWR) | 10.65 | - | {direct_owr:.2f} | - |")
-    lines.append(f"| (direct control by OWR_OBS) | 10.65 | - | {clean - res['t1/owr_obs']['mean_return']:.2f} | - |")
+    lines.append(f"| (direct control by OWR) | 10.65 | - | {direct_owr:.2f} | - | - |")
+    lines.append(f"| (direct control by OWR_OBS) | 10.65 | - | {clean - res['t1/owr_obs']['mean_return']:.2f} | - | - |")
     # sweep
     lines += ["", "## FGSM and it-FGSM against epsilon", "", f"{cfg.episodes.sweep} battles per cell.", "",
               "| method | epsilon | win | misclassification | reward | target-action success | mean L1 |",
