@@ -49,6 +49,7 @@ from torchrl_marl_attack.pretrained import (  # noqa: E402
     load_adversary,
     load_team,
     pretrained_adversary_path,
+    read_checkpoint_metadata,
     read_metadata,
     resolve_adversary_path,
     resolve_team_path,
@@ -412,12 +413,7 @@ def shown_path(path: str) -> str:
 
 def selection_note(path: str) -> str:
     """How a checkpoint was chosen, from the selection its metadata records (empty if none)."""
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="pt") as f:
-        raw = f.metadata() or {}
-    meta = json.loads(raw.get("team") or raw.get("adversary") or "{}")
-    sel = meta.get("selection")
+    sel = read_checkpoint_metadata(path).get("selection")
     if not sel:
         return f"`{shown_path(path)}` (no selection recorded)"
     chosen = next(c for c in sel["candidates"] if c["candidate"] == sel["chosen"])

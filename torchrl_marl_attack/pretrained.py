@@ -27,7 +27,8 @@ from torchrl_marl_attack.utils import atomic_write
 
 __all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
            "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path", "trained_enemy_ai",
-           "resolve_adversary_path", "pretrained_adversary_path", "PRETRAINED_ADVERSARIES"]
+           "resolve_adversary_path", "pretrained_adversary_path", "PRETRAINED_ADVERSARIES", "read_metadata",
+           "read_adversary_metadata", "read_checkpoint_metadata"]
 
 FORMAT = "torchrl_marl_attack.team/1"
 PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors"}  # the shipped teams
@@ -330,19 +331,31 @@ def save_adversary(path, network: torch.nn.Module, *, map_name: str, victim: int
     atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata={"adversary": json.dumps(meta)}))
 
 
-def load_adversary(path, env=None, device="cpu") -> Adversary:
-    """Loads an adversary checkpoint; with ``env``, refuses one made for another map or team size."""
-    path = str(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no adversary checkpoint at {path}")
-    with safe_open(path, framework="pt") as f:
+def read_adversary_metadata(path) -> dict:
+    """The metadata of an adversary checkpoint, without loading its weights."""
+    with safe_open(str(path), framework="pt") as f:
         raw = (f.metadata() or {}).get("adversary")
     if raw is None:
         raise ValueError(f"{path} is not a torchrl_marl_attack adversary checkpoint (no 'adversary' metadata)")
     meta = json.loads(raw)
     if meta.get("format") != ADVERSARY_FORMAT:
         raise ValueError(f"{path}: unsupported adversary format {meta.get('format')!r}")
-    _validated_adversary_meta(meta, path)
+    return meta
+
+
+def read_checkpoint_metadata(path) -> dict:
+    """The metadata of a team or an adversary checkpoint (whichever ``path`` is), without its weights."""
+    with safe_open(str(path), framework="pt") as f:
+        is_team = "team" in (f.metadata() or {})
+    return read_metadata(path) if is_team else read_adversary_metadata(path)
+
+
+def load_adversary(path, env=None, device="cpu") -> Adversary:
+    """Loads an adversary checkpoint; with ``env``, refuses one made for another map or team size."""
+    path = str(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no adversary checkpoint at {path}")
+    meta = _validated_adversary_meta(read_adversary_metadata(path), path)
     if env is not None:
         problems = []
         if meta["map"] != env.map.name:

@@ -93,7 +93,12 @@ def _sha256(path: str) -> str:
 
 def _resolve(candidates, kind: str, team) -> list[tuple[str, str, dict]]:
     """(candidate, path, metadata) of every candidate, all checked before any battle."""
-    from torchrl_marl_attack.pretrained import read_metadata, resolve_adversary_path, resolve_team_path
+    from torchrl_marl_attack.pretrained import (
+        read_adversary_metadata,
+        read_metadata,
+        resolve_adversary_path,
+        resolve_team_path,
+    )
 
     if kind not in SELECTION_KINDS:
         raise ValueError(f"unknown kind {kind!r}; choose one of {sorted(SELECTION_KINDS)}")
@@ -110,11 +115,7 @@ def _resolve(candidates, kind: str, team) -> list[tuple[str, str, dict]]:
             meta = read_metadata(path)
         else:
             path = resolve_adversary_path(c)
-            with safe_open(path, framework="pt") as f:
-                raw = (f.metadata() or {}).get("adversary")
-            if raw is None:
-                raise ValueError(f"candidate {c!r} is not an adversary checkpoint (no 'adversary' metadata)")
-            meta = json.loads(raw)
+            meta = read_adversary_metadata(path)
         out.append((str(c), path, meta))
     maps = {m["map"] for _, _, m in out}
     if len(maps) > 1:
