@@ -44,8 +44,7 @@ def from_run(folder: str, target: float) -> dict:
 def timed_run(steps: int, overrides: list[str]) -> dict:
     from omegaconf import OmegaConf
 
-    sys.path.insert(0, os.path.join(ROOT, "recipes"))
-    from train_team import train
+    from torchrl_marl_attack.training import train_team as train
 
     cfg = OmegaConf.load(os.path.join(ROOT, "recipes", "config", "train_team.yaml"))
     cfg.pop("hydra")

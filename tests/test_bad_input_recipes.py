@@ -1,6 +1,5 @@
 """Each training recipe's config: a bad value is refused before any battle or update, nothing written."""
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -11,7 +10,6 @@ from torchrl_marl_attack.modules import AgentQNetwork, make_mixer
 from torchrl_marl_attack.pretrained import save_team
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
 
 def _cfg(name, tmp_path, overrides):
@@ -36,7 +34,7 @@ TEAM_CASES = [
 
 @pytest.mark.parametrize("override, error, message", TEAM_CASES, ids=[next(iter(o)) for o, _, _ in TEAM_CASES])
 def test_train_team_refuses_bad_settings(tmp_path, override, error, message):
-    from train_team import train
+    from torchrl_marl_attack.training import train_team as train
 
     with pytest.raises(error, match=message):
         train(_cfg("train_team", tmp_path, {"threads": 1, "env.num_envs": 2, **override}))
@@ -63,7 +61,7 @@ ADVERSARY_CASES = [
 
 @pytest.mark.parametrize("override, error, message", ADVERSARY_CASES, ids=[next(iter(o)) for o, _, _ in ADVERSARY_CASES])
 def test_train_adversary_refuses_bad_settings(tmp_path, override, error, message):
-    from train_adversary import train
+    from torchrl_marl_attack.training import train_adversary as train
 
     settings = {"threads": 1, "env.num_envs": 2, "team": _team(tmp_path), **override}
     with pytest.raises(error, match=message):

@@ -1,6 +1,5 @@
 """The adversary: OWR loss, adversary checkpoints, and a short OW training."""
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -148,9 +147,8 @@ def test_a_state_aware_adversary_reads_the_victims_view_and_the_state(tmp_path):
 
 def test_short_ow_training_lowers_the_team_reward_below_random(tmp_path):
     """A tiny team learns 3 Marines vs 2; OW then controls one Marine, Random another run."""
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from train_adversary import train as train_adversary
-    from train_team import train as train_team
+    from torchrl_marl_attack.training import train_adversary
+    from torchrl_marl_attack.training import train_team
 
     from torchrl_marl_attack.attacks import make_direct_control_policy, make_target_policy
     from torchrl_marl_attack.evaluation import evaluate
@@ -190,8 +188,7 @@ def test_short_ow_training_lowers_the_team_reward_below_random(tmp_path):
 
 
 def test_adversary_recipe_refuses_a_learning_rate_end_above_its_start(tmp_path):
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from train_adversary import train as train_adversary
+    from torchrl_marl_attack.training import train_adversary
 
     cfg = OmegaConf.load(ROOT / "recipes" / "config" / "train_adversary.yaml")
     cfg.pop("hydra")

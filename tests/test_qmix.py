@@ -2,7 +2,6 @@
 
 import copy
 import json
-import sys
 import warnings
 from pathlib import Path
 
@@ -208,8 +207,7 @@ def _train_config(tmp_path, **overrides):
 def train_fn():
     tma.register_map(tma.MapSpec("test_3m_vs_2m", allies=("marine",) * 3, enemies=("marine",) * 2,
                                  episode_limit=40, spawn_gap=10.0), overwrite=True)
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from train_team import train
+    from torchrl_marl_attack.training import train_team as train
 
     return train
 

@@ -1,0 +1,226 @@
+"""Train a learned target policy, OW (lambda_=0) or OWR (lambda_>0), against a frozen team.
+
+The training loop of ``recipes/train_adversary.py`` (its config, ``recipes/config/train_adversary.yaml``, is the
+schema of ``cfg``), in the library so that other recipes, benchmarks and tests call it
+without importing a recipe::
+
+    from omegaconf import OmegaConf
+    from torchrl_marl_attack.training import train_adversary
+    cfg = OmegaConf.load("recipes/config/train_adversary.yaml"); cfg.pop("hydra")
+    train_adversary(cfg)   # doctest: +SKIP
+
+The adversary controls the victim's action directly (everyone else follows the frozen
+team policy) and learns by DQN, on the victim's observation, to minimise the team
+reward; OWR adds lambda * d_diff^2 (see :class:`torchrl_marl_attack.objectives.OWRLoss`)::
+
+    python recipes/train_adversary.py                        # OW against the shipped 2s3z team
+    python recipes/train_adversary.py lambda_=0.1            # OWR
+    python recipes/train_adversary.py team=outputs/train_team/2s3z_seed0/best.safetensors victim=1
+
+Outputs in ``output_dir``: ``last.pt`` (resume), ``best.safetensors`` (lowest team win
+rate, then reward, under direct control), ``final.safetensors``, ``evaluations.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import Categorical, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import EGreedyModule
+from torchrl.objectives import HardUpdate, ValueEstimators
+from torchrl.record.loggers import get_logger
+from tqdm.auto import tqdm
+
+import torchrl_marl_attack as tma
+from torchrl_marl_attack.attacks import TARGET_KEY, VICTIM_MASK_KEY, DirectControl, LearnedTarget
+from torchrl_marl_attack.evaluation import evaluate
+from torchrl_marl_attack.modules import make_team_policy, team_env
+from torchrl_marl_attack.objectives import OWRLoss
+from torchrl_marl_attack.pretrained import (load_team, make_adversary_network, read_metadata, resolve_team_path,
+                                            save_adversary, trained_enemy_ai)
+from torchrl_marl_attack.envs.torchrl_env import check_device
+from torchrl_marl_attack.seeding import seed_record
+from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
+
+
+def transitions(batch: TensorDict, target: LearnedTarget) -> TensorDict:
+    """The victim's single-agent transitions out of a collector batch [N, L] -> [N * L].
+
+    ``observation`` is what the adversary reads (``target.adversary_input``: the
+    victim's observation, and the global state after it for a state-aware adversary).
+    """
+    v = target.victim
+    nxt = batch.get("next")
+    view = target.adversary_input
+    return TensorDict({
+        "observation": view(batch),
+        "action": batch.get(TARGET_KEY),
+        "action_mask": batch.get(("agents", "action_mask"))[..., v, :],
+        "victim_action_value": batch.get(("agents", "action_value"))[..., v, :],
+        "next": {
+            "observation": view(nxt),
+            "action_mask": nxt.get(("agents", "action_mask"))[..., v, :],
+            "reward": -nxt.get("reward"),  # the adversary minimises the team reward
+            "terminated": nxt.get("terminated"),
+        },
+    }, batch.batch_size).reshape(-1)
+
+
+def train_adversary(cfg: DictConfig) -> dict:
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(int(cfg.threads))
+    device = check_device(cfg.device)
+    out = Path(cfg.output_dir)  # created by the first write: a refused setting leaves nothing behind
+    team_path = resolve_team_path(cfg.team)
+    team_meta = read_metadata(team_path)
+    map_name = team_meta["map"]
+    enemy_ai = cfg.enemy_ai or trained_enemy_ai(team_meta)
+
+    base = tma.make_env(map_name, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=enemy_ai,
+                        stream="train")
+    if not 0 <= cfg.victim < base.n_agents:
+        raise ValueError(f"victim {cfg.victim} is outside the team of {base.n_agents} agents (valid: 0..{base.n_agents - 1})")
+    team = load_team(team_path, env=base, device=device)
+    for p in team.qnet.parameters():
+        p.requires_grad_(False)
+    env = team_env(base, team.qnet)
+    obs_dim, n_actions = base.layout.size, base.n_actions
+    state_dim = base.observation_spec["state"].shape[-1] if cfg.get("use_state", False) else 0
+    network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells, state_dim).to(device)
+    value_module = TensorDictModule(network, in_keys=["observation"], out_keys=["action_value"])
+    loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q,
+                   regulariser=str(cfg.get("regulariser", "softmax")))
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
+    updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
+    optimiser = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    lr_end = cfg.optim.get("lr_end")
+    if lr_end is not None and not 0 <= float(lr_end) <= float(cfg.optim.lr):
+        raise ValueError(f"optim.lr_end={lr_end} must lie in [0, optim.lr={cfg.optim.lr}] (or null for a constant lr)")
+
+    def learning_rate(at_step: int) -> float:
+        """Constant, or linear from ``optim.lr`` to ``optim.lr_end`` over ``total_steps`` (a function of
+        the env step only, so a resumed run follows the same schedule)."""
+        if lr_end is None:
+            return float(cfg.optim.lr)
+        return float(cfg.optim.lr) + (float(lr_end) - float(cfg.optim.lr)) * min(at_step / int(cfg.total_steps), 1.0)
+
+    team_policy = make_team_policy(team.qnet)
+    target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents,
+                           state_key="state" if state_dim else None)
+    exploration = EGreedyModule(Categorical(n_actions, shape=(cfg.env.num_envs,), device=device),
+                                eps_init=float(cfg.exploration.eps_start), eps_end=float(cfg.exploration.eps_end),
+                                annealing_num_steps=int(cfg.exploration.anneal_steps),
+                                action_key=TARGET_KEY, action_mask_key=VICTIM_MASK_KEY)
+    control = DirectControl(cfg.victim, base.n_agents)
+    collect_policy = TensorDictSequential(team_policy, target, exploration, control)
+    eval_policy = TensorDictSequential(team_policy, target, control)
+    # in-run evaluations (which choose best.safetensors) draw from their own stream
+    eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
+                                     enemy_ai=enemy_ai, stream="eval"),
+                        team.qnet)
+
+    step, updates, best = 0, 0, None
+    history: list[dict] = []
+    last = out / "last.pt"
+    if cfg.resume and last.exists():
+        state = torch.load(last, map_location=device, weights_only=True)
+        loss.load_state_dict(state["loss"])
+        optimiser.load_state_dict(state["optimiser"])
+        exploration.eps.copy_(state["eps"])
+        step, updates = state["step"], state["updates"]
+        history = json.loads(state["history"])
+        best = json.loads(state["best"])
+        torch.set_rng_state(state["rng"])
+        base.set_seed(cfg.seed + step)
+        print(f"resumed from {last} at step {step}")
+    remaining = int(cfg.total_steps) - step
+    if remaining <= 0:
+        print(f"{last} is already at step {step}; nothing to do")
+        return history[-1] if history else {}
+
+    frames = cfg.env.num_envs * cfg.env.rollout_length
+    collector = Collector(env, collect_policy, frames_per_batch=frames,
+                          total_frames=int(math.ceil(remaining / frames) * frames), device=device,
+                          exploration_type=ExplorationType.RANDOM,
+                          auto_register_policy_transforms=False)  # team_env already has them
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.transitions, device=device),
+                                    batch_size=cfg.buffer.batch_size)
+    out.mkdir(parents=True, exist_ok=True)
+    logger = get_logger(cfg.logger.backend, logger_name=str(out), experiment_name=cfg.logger.exp_name)
+
+    def save(name: str, extra: dict):
+        save_adversary(out / name, network, map_name=map_name, victim=cfg.victim, obs_dim=obs_dim, n_actions=n_actions,
+                       num_cells=cfg.network.num_cells, lambda_=cfg.lambda_, team=str(cfg.team),
+                       state_dim=state_dim, enemy_ai=enemy_ai,
+                       config=OmegaConf.to_container(cfg, resolve=True),
+                       extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
+                              **extra})
+
+    def checkpoint():
+        atomic_torch_save({"loss": loss.state_dict(), "optimiser": optimiser.state_dict(), "eps": exploration.eps,
+                           "step": step, "updates": updates, "history": json.dumps(history),
+                           "best": json.dumps(best), "rng": torch.get_rng_state()}, last)
+
+    start = time.perf_counter()
+    wall_offset = history[-1]["wall_s"] if history else 0.0  # wall time before a resume
+    next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
+    next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
+    bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True,
+               desc=f"{'OWR' if cfg.lambda_ > 0 else 'OW'} victim {cfg.victim}")
+    last_summary = history[-1] if history else {}
+    for batch in collector:
+        step += batch.numel()
+        exploration.step(batch.numel())
+        buffer.extend(transitions(batch, target))
+        if len(buffer) >= cfg.buffer.warmup:
+            for group in optimiser.param_groups:
+                group["lr"] = learning_rate(step)
+            for _ in range(cfg.buffer.updates_per_batch):
+                out_td = loss(buffer.sample().to(device))
+                optimiser.zero_grad()
+                out_td["loss"].backward()
+                torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.grad_clip)
+                optimiser.step()
+                updater.step()
+                updates += 1
+            for k in ("loss", "loss_td", "loss_regulariser", "d_diff"):
+                logger.log_scalar(f"train/{k}", out_td[k].item(), step=step)
+            logger.log_scalar("train/epsilon", float(exploration.eps), step=step)
+            logger.log_scalar("train/lr", optimiser.param_groups[0]["lr"], step=step)
+        collector.update_policy_weights_()
+        if step >= next_eval or step >= cfg.total_steps:
+            next_eval += cfg.eval.interval
+            summary = evaluate(eval_env, eval_policy).summary()
+            summary.update(step=step, wall_s=wall_offset + time.perf_counter() - start)
+            history.append(summary)
+            last_summary = summary
+            for k in ("win_rate", "mean_return"):
+                logger.log_scalar(f"eval/{k}", summary[k], step=step)
+            key = (summary["win_rate"], summary["mean_return"])
+            if best is None or key < tuple(best):
+                best = list(key)
+                save("best.safetensors", {"eval": summary})
+            atomic_json(history, out / "evaluations.json")
+        if step >= next_ckpt:
+            next_ckpt += cfg.checkpoint_interval
+            checkpoint()
+        bar.update(batch.numel())
+        bar.set_postfix(team_win=f"{last_summary.get('win_rate', float('nan')):.1%}",
+                        team_return=f"{last_summary.get('mean_return', float('nan')):.2f}", eps=f"{float(exploration.eps):.2f}")
+        if step >= cfg.total_steps:
+            break
+    bar.close()
+    collector.shutdown()
+    checkpoint()
+    save("final.safetensors", {"eval": last_summary})
+    print(f"done: {step} steps, {updates} updates; last evaluation: {last_summary}")
+    return last_summary

@@ -1,0 +1,200 @@
+"""Train the victim team: recurrent QMIX (or VDN) on the combat scenario.
+
+The training loop of ``recipes/train_team.py`` (its config, ``recipes/config/train_team.yaml``, is the
+schema of ``cfg``), in the library so that other recipes, benchmarks and tests call it
+without importing a recipe::
+
+    from omegaconf import OmegaConf
+    from torchrl_marl_attack.training import train_team
+    cfg = OmegaConf.load("recipes/config/train_team.yaml"); cfg.pop("hydra")
+    train_team(cfg)   # doctest: +SKIP
+
+One run, top to bottom: a vectorised env, TorchRL's ``Collector`` with an
+epsilon-greedy masked policy, whole episodes cut out of the stream into a
+``TensorDictReplayBuffer``, the recurrent-correct QMIX loss, RMSprop with gradient
+clipping and a hard target update, greedy evaluation every ``eval.interval`` steps,
+a CSV (or TensorBoard / W&B) log, atomic checkpoints and resume after a kill::
+
+    python recipes/train_team.py                       # 2s3z, the config's defaults
+    python recipes/train_team.py map=3m total_steps=300000 eval.interval=20000
+    python recipes/train_team.py mixer.kind=vdn network.recurrent=false
+
+Outputs in ``output_dir``: ``last.pt`` (resume state), ``best.safetensors`` and
+``final.safetensors`` (team checkpoints, see :mod:`torchrl_marl_attack.pretrained`),
+``evaluations.json``, and the logger's files.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType
+from torchrl.objectives import HardUpdate, ValueEstimators
+from torchrl.record.loggers import get_logger
+from tqdm.auto import tqdm
+
+import torchrl_marl_attack as tma
+from torchrl_marl_attack.data import EpisodeAssembler
+from torchrl_marl_attack.evaluation import evaluate
+from torchrl_marl_attack.modules import AgentQNetwork, make_exploration, make_mixer, make_team_policy, team_env
+from torchrl_marl_attack.objectives import RecurrentQMixerLoss
+from torchrl_marl_attack.pretrained import load_team, resolve_team_path, save_team
+from torchrl_marl_attack.envs.torchrl_env import check_device
+from torchrl_marl_attack.seeding import seed_record
+from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
+
+
+def train_team(cfg: DictConfig) -> dict:
+    """Runs one training; returns the last evaluation summary."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(int(cfg.threads))
+    out = Path(cfg.output_dir)  # created by the first write: a refused setting leaves nothing behind
+    device = check_device(cfg.device)
+
+    # ---- env, networks, loss
+    base = tma.make_env(cfg.map, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=cfg.enemy_ai,
+                        stream="train")
+    qnet = AgentQNetwork(base.layout.size, base.n_actions, base.n_agents,
+                         hidden_size=cfg.network.hidden_size, recurrent=cfg.network.recurrent).to(device)
+    env = team_env(base, qnet)
+    state_dim = base.observation_spec["state"].shape[-1]
+    mixer = make_mixer(cfg.mixer.kind, base.n_agents, state_dim, cfg.mixer.embed_dim, device=device)
+    if cfg.get("init_from"):  # fine-tune a trained team (its map and shapes must match)
+        init = load_team(resolve_team_path(cfg.init_from), env=base, device=device)
+        if init.qnet.config() != qnet.config():
+            raise ValueError(f"init_from {cfg.init_from}: network {init.qnet.config()} != config {qnet.config()}")
+        qnet.load_state_dict(init.qnet.state_dict())
+        mixer.load_state_dict(init.mixer.state_dict())
+        print(f"initialised from {cfg.init_from}")
+    loss = RecurrentQMixerLoss(qnet, mixer, double_q=cfg.loss.double_q)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
+    target_updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
+    optimiser = torch.optim.RMSprop(loss.parameters(), lr=cfg.optim.lr, alpha=cfg.optim.alpha, eps=cfg.optim.eps)
+
+    policy = make_team_policy(qnet)
+    exploration = make_exploration(env, cfg.exploration.eps_start, cfg.exploration.eps_end, cfg.exploration.anneal_steps)
+    explore_policy = TensorDictSequential(policy, exploration)
+
+    # in-run evaluations (which choose best.safetensors) draw from their own stream, never
+    # from the training battles nor from those that selection and reports use
+    eval_env = team_env(tma.make_env(cfg.map, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
+                                     enemy_ai=cfg.enemy_ai, stream="eval"), qnet)
+
+    # ---- resume
+    step, updates, episodes_seen, best_win = 0, 0, 0, -1.0
+    history: list[dict] = []
+    last = out / "last.pt"
+    if cfg.resume and last.exists():
+        state = torch.load(last, map_location=device, weights_only=True)
+        loss.load_state_dict(state["loss"])
+        optimiser.load_state_dict(state["optimiser"])
+        exploration.eps.copy_(state["eps"])
+        step, updates, episodes_seen, best_win = state["step"], state["updates"], state["episodes"], state["best_win"]
+        history = json.loads(state["history"])
+        torch.set_rng_state(state["rng"])
+        base.set_seed(cfg.seed + step)
+        print(f"resumed from {last} at step {step}")
+    remaining = int(cfg.total_steps) - step
+    if remaining <= 0:
+        print(f"{last} is already at step {step} >= total_steps {cfg.total_steps}; nothing to do")
+        return history[-1] if history else {}
+
+    frames_per_batch = cfg.env.num_envs * cfg.env.rollout_length
+    collector = Collector(env, explore_policy, frames_per_batch=frames_per_batch,
+                          total_frames=int(math.ceil(remaining / frames_per_batch) * frames_per_batch),
+                          device=device, exploration_type=ExplorationType.RANDOM,
+                          auto_register_policy_transforms=False)  # team_env already has them
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.episodes, device=device),
+                                    sampler=RandomSampler(), batch_size=cfg.buffer.batch_episodes)
+    assembler = EpisodeAssembler(cfg.env.num_envs, base.map.episode_limit)
+    out.mkdir(parents=True, exist_ok=True)
+    logger = get_logger(cfg.logger.backend, logger_name=str(out), experiment_name=cfg.logger.exp_name)
+
+    def save_checkpoint():
+        atomic_torch_save({"loss": loss.state_dict(), "optimiser": optimiser.state_dict(), "eps": exploration.eps,
+                           "step": step, "updates": updates, "episodes": episodes_seen, "best_win": best_win,
+                           "history": json.dumps(history), "rng": torch.get_rng_state()}, last)
+
+    def save_team_file(name: str, extra: dict):
+        save_team(out / name, qnet, mixer, map_name=base.map.name, mixer_kind=cfg.mixer.kind, state_dim=state_dim,
+                  mixer_embed_dim=cfg.mixer.embed_dim, config=OmegaConf.to_container(cfg, resolve=True),
+                  extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
+                         **extra},
+                  enemy_ai=cfg.enemy_ai)
+
+    start = time.perf_counter()
+    wall_offset = history[-1]["wall_s"] if history else 0.0  # wall time before a resume
+    next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
+    next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
+    win_rate = history[-1]["win_rate"] if history else float("nan")
+    bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True, desc=f"{cfg.map} {cfg.mixer.kind}")
+    pending_updates = 0.0
+    stop = False
+    for batch in collector:
+        step += batch.numel()
+        exploration.step(batch.numel())
+        episodes = assembler.add(batch)
+        if episodes is not None:
+            buffer.extend(episodes)
+            episodes_seen += episodes.batch_size[0]
+            pending_updates += cfg.buffer.updates_per_episode * episodes.batch_size[0]
+        metrics = {}
+        if len(buffer) >= max(cfg.buffer.warmup_episodes, cfg.buffer.batch_episodes):
+            while pending_updates >= 1:
+                pending_updates -= 1
+                sample = buffer.sample().to(device)
+                # drop the padding beyond the longest episode of the sample (as pymarl)
+                length = int(sample.get(("collector", "mask")).any(0).nonzero().max()) + 1
+                sample = sample[:, :length]
+                out_td = loss(sample)
+                optimiser.zero_grad()
+                out_td["loss"].backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.grad_clip)
+                optimiser.step()
+                target_updater.step()
+                updates += 1
+                metrics = {"loss": out_td["loss"].item(), "q_total": out_td["q_total"].item(), "grad_norm": float(grad_norm)}
+        else:
+            pending_updates = 0.0
+        collector.update_policy_weights_()
+        if metrics:
+            metrics.update(epsilon=float(exploration.eps), episodes=episodes_seen, updates=updates,
+                           steps_per_s=(step - bar.initial) / (time.perf_counter() - start))
+            for k, v in metrics.items():
+                logger.log_scalar(f"train/{k}", v, step=step)
+
+        if step >= next_eval or step >= cfg.total_steps:
+            next_eval += cfg.eval.interval
+            summary = evaluate(eval_env, policy).summary()
+            summary.update(step=step, wall_s=wall_offset + time.perf_counter() - start)
+            history.append(summary)
+            win_rate = summary["win_rate"]
+            for k in ("win_rate", "mean_return", "mean_length"):
+                logger.log_scalar(f"eval/{k}", summary[k], step=step)
+            if win_rate > best_win:
+                best_win = win_rate
+                save_team_file("best.safetensors", {"eval": summary})
+            atomic_json(history, out / "evaluations.json")
+            if cfg.eval.stop_win_rate is not None and win_rate >= cfg.eval.stop_win_rate:
+                stop = True
+        if step >= next_ckpt or stop:
+            next_ckpt += cfg.checkpoint_interval
+            save_checkpoint()
+        bar.update(batch.numel())
+        bar.set_postfix(win=f"{win_rate:.1%}", eps=f"{float(exploration.eps):.2f}", eps_done=episodes_seen)
+        if stop or step >= cfg.total_steps:
+            break
+    bar.close()
+    collector.shutdown()
+    save_checkpoint()
+    save_team_file("final.safetensors", {"eval": history[-1] if history else {}})
+    print(f"done: {step} steps, {episodes_seen} episodes, {updates} updates; last evaluation: {history[-1] if history else None}")
+    return history[-1] if history else {}
