@@ -18,24 +18,14 @@ written atomically.
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import hydra
-import torch
 from omegaconf import DictConfig, OmegaConf
 
-import torchrl_marl_attack as tma
 from torchrl_marl_attack.attacks import CRAFTER_OPTIONS, AttackSpec, build_attack_policy
-from torchrl_marl_attack.attacks.spec import check_victim  # noqa: F401 (also this recipe's, for its users)
-from torchrl_marl_attack.envs.maps import get_map
-from torchrl_marl_attack.evaluation import evaluate
-from torchrl_marl_attack.modules import team_env
-from torchrl_marl_attack.pretrained import load_team, read_metadata, resolve_team_path, trained_enemy_ai
-from torchrl_marl_attack.seeding import check_stream, seed_record
+from torchrl_marl_attack.experiments import evaluate_attack
 from torchrl_marl_attack.utils import atomic_json
-
-L1_HIST_MAX, L1_HIST_BIN = 70.0, 0.5  # results.json's histogram of the L1 perturbation per attacked step
 
 
 def attack_spec(cfg: DictConfig) -> AttackSpec:
@@ -65,46 +55,12 @@ def crafter_options(cfg: DictConfig) -> dict:
     return options
 
 
-def _positive_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return value
-
-
 def run(cfg: DictConfig) -> dict:
-    # every setting checked before a network is loaded or a battle played; the attack first
-    spec = attack_spec(cfg)
-    attack = spec.threat
-    episodes = _positive_int(cfg.episodes, "episodes")
-    parallel = min(_positive_int(cfg.parallel, "parallel"), episodes)
-    stream = check_stream(cfg.get("stream", "report"))
-    seeds = seed_record(stream, cfg.seed)  # refuses a non-integer seed
-    torch.set_num_threads(_positive_int(cfg.threads, "threads"))
-    path = resolve_team_path(cfg.checkpoint)
-    team_meta = read_metadata(path)
-    map_name = cfg.map or team_meta["map"]
-    enemy_ai = cfg.get("enemy_ai") or trained_enemy_ai(team_meta)
-    n_agents = get_map(map_name).n_agents  # an unknown map is refused here, with the valid ones
-    victim = check_victim(spec.victim, n_agents)
-    absent = (victim,) if attack == "absent" else ()
-    env = tma.make_env(map_name, num_envs=parallel, device=cfg.device, seed=cfg.seed, absent_agents=absent,
-                       enemy_ai=enemy_ai, stream=stream)
-    team = load_team(path, env=env, device=cfg.device)  # refuses a checkpoint of another map
-    policy = build_attack_policy(spec, team, env, device=cfg.device)
-    start = time.perf_counter()
-    result = evaluate(team_env(env, team.qnet), policy, episodes=episodes, progress=True)
-    summary = result.summary()
-    if result.attack:  # the distribution of the perturbation per attacked step, for figures
-        l1 = result.attack["l1"].double()
-        edges = torch.arange(0, L1_HIST_MAX + L1_HIST_BIN / 2, L1_HIST_BIN, dtype=torch.float64)
-        counts = torch.histc(l1[l1 < L1_HIST_MAX], bins=len(edges) - 1, min=0, max=L1_HIST_MAX)
-        summary["l1_histogram"] = {"edges": edges.tolist(), "counts": counts.long().tolist(),
-                                   "above": int((l1 >= L1_HIST_MAX).sum())}
-    summary.update(checkpoint=str(cfg.checkpoint), map=map_name, enemy_ai=enemy_ai, seed=int(cfg.seed), device=str(cfg.device),
-                   stream=stream, seeds=seeds,
-                   attack=attack, target=spec.target, victim=victim, crafter=spec.crafter,
-                   crafter_options=dict(spec.crafter_options) if attack == "perturb" else None,
-                   wall_s=time.perf_counter() - start)
+    """:func:`~torchrl_marl_attack.experiments.evaluate_attack` of ``cfg``, printed and written to ``results.json``."""
+    spec = attack_spec(cfg)  # every setting checked before a network is loaded or a battle played
+    summary = evaluate_attack(spec, cfg.checkpoint, episodes=cfg.episodes, parallel=cfg.parallel, seed=cfg.seed, stream=cfg.get("stream", "report"), device=cfg.device,
+                              threads=cfg.threads, map_name=cfg.map, enemy_ai=cfg.get("enemy_ai"), progress=True)
+    attack, victim, map_name, stream = spec.threat, summary["victim"], summary["map"], summary["stream"]
     out = Path(cfg.output_dir)
     atomic_json(summary, out / "results.json")
     lo, hi = summary["win_rate_ci95"]

@@ -1,0 +1,90 @@
+"""One cell of a robustness evaluation: an attack spec played over N seeded battles, summarised.
+
+:func:`evaluate_attack` is what ``recipes/evaluate.py`` runs and what every cell of a
+grid runs: a team checkpoint, an :class:`~torchrl_marl_attack.attacks.AttackSpec`, a
+number of battles from one seed stream; it returns the summary (win rate, return,
+their intervals; for observation attacks the crafter's success and perturbation sizes,
+and a histogram of the per-step L1 for figures) as plain JSON-ready data.
+
+    >>> from torchrl_marl_attack.attacks import AttackSpec
+    >>> from torchrl_marl_attack.experiments import evaluate_attack
+    >>> s = evaluate_attack(AttackSpec("direct", target="lw"), "pretrained:qmix_2s3z", episodes=8, seed=0)
+    >>> sorted(k for k in ("win_rate", "mean_return", "seeds") if k in s)
+    ['mean_return', 'seeds', 'win_rate']
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+import torchrl_marl_attack as tma
+from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
+from torchrl_marl_attack.attacks.spec import check_victim
+from torchrl_marl_attack.envs.maps import get_map
+from torchrl_marl_attack.evaluation import evaluate
+from torchrl_marl_attack.modules import team_env
+from torchrl_marl_attack.pretrained import load_team, read_metadata, resolve_team_path, trained_enemy_ai
+from torchrl_marl_attack.seeding import check_stream, seed_record
+
+__all__ = ["evaluate_attack", "positive_int", "L1_HIST_MAX", "L1_HIST_BIN"]
+
+L1_HIST_MAX, L1_HIST_BIN = 70.0, 0.5  # the summary's histogram of the L1 perturbation per attacked step
+
+
+def positive_int(value, name: str) -> int:
+    """``value`` if it is an integer >= 1, else a ValueError naming it."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return value
+
+
+def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parallel: int | None = None, seed: int = 0,
+                    stream: str | None = "report", device="cpu", threads: int | None = None, map_name: str | None = None,
+                    enemy_ai: str | None = None, progress: bool = False) -> dict:
+    """Plays ``spec`` with the team checkpoint ``team`` over ``episodes`` battles; returns the summary.
+
+    Every setting is checked before a network is loaded or a battle played.
+
+    Args:
+        spec: the attack (a dict is read with :meth:`AttackSpec.from_dict`).
+        team: a team ``.safetensors`` path or ``"pretrained:NAME"``.
+        episodes: battles; ``parallel`` of them at once (default: all).
+        seed, stream: the battles are those of ``seed`` in seed stream ``stream``
+            (:mod:`torchrl_marl_attack.seeding`; None: the raw seed, as in 0.2).
+        device: where battles and networks run. ``threads``: torch's CPU threads (None: unchanged).
+        map_name, enemy_ai: default the team's map and the scripted AI it was trained against.
+    """
+    if not isinstance(spec, AttackSpec):
+        spec = AttackSpec.from_dict(spec)
+    episodes = positive_int(episodes, "episodes")
+    parallel = min(positive_int(episodes if parallel is None else parallel, "parallel"), episodes)
+    stream = None if stream is None else check_stream(stream)
+    seeds = seed_record(stream, seed) if stream is not None else {"stream": None, "seed": seed, "battle_seed": seed}
+    if threads is not None:
+        torch.set_num_threads(positive_int(threads, "threads"))
+    path = resolve_team_path(team)
+    team_meta = read_metadata(path)
+    map_name = map_name or team_meta["map"]
+    enemy_ai = enemy_ai or trained_enemy_ai(team_meta)
+    victim = check_victim(spec.victim, get_map(map_name).n_agents)  # an unknown map is refused here
+    absent = (victim,) if spec.threat == "absent" else ()
+    env = tma.make_env(map_name, num_envs=parallel, device=device, seed=seed, absent_agents=absent,
+                       enemy_ai=enemy_ai, stream=stream)
+    loaded = load_team(path, env=env, device=device)  # refuses a checkpoint of another map
+    policy = build_attack_policy(spec, loaded, env, device=device)
+    start = time.perf_counter()
+    result = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress)
+    summary = result.summary()
+    if result.attack:  # the distribution of the perturbation per attacked step, for figures
+        l1 = result.attack["l1"].double()
+        edges = torch.arange(0, L1_HIST_MAX + L1_HIST_BIN / 2, L1_HIST_BIN, dtype=torch.float64)
+        counts = torch.histc(l1[l1 < L1_HIST_MAX], bins=len(edges) - 1, min=0, max=L1_HIST_MAX)
+        summary["l1_histogram"] = {"edges": edges.tolist(), "counts": counts.long().tolist(),
+                                   "above": int((l1 >= L1_HIST_MAX).sum())}
+    summary.update(checkpoint=str(team), map=map_name, enemy_ai=enemy_ai, seed=int(seed), device=str(device),
+                   stream=stream, seeds=seeds, attack=spec.threat, target=spec.target, victim=victim,
+                   crafter=spec.crafter, crafter_options=dict(spec.crafter_options) if spec.threat == "perturb" else None,
+                   wall_s=time.perf_counter() - start)
+    return summary
