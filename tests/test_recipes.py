@@ -1,4 +1,5 @@
-"""Command-line recipes: the demo and the evaluation recipe."""
+"""Command-line recipes: the demo, the evaluation recipe (its config through the library's
+``experiments.config.run``, which the recipe fronts) and the selection recipe."""
 
 import json
 import subprocess
@@ -14,7 +15,6 @@ from torchrl_marl_attack.modules import AgentQNetwork, make_mixer
 from torchrl_marl_attack.pretrained import CheckpointMismatchError, save_team
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
 
 
 def _checkpoint(path, map_name="3m"):
@@ -34,7 +34,7 @@ def _eval_cfg(tmp_path, **kw):
 
 
 def test_evaluate_recipe_writes_results_json(tmp_path):
-    from evaluate import run
+    from torchrl_marl_attack.experiments.config import run
 
     _checkpoint(tmp_path / "team.safetensors")
     summary = run(_eval_cfg(tmp_path, checkpoint=str(tmp_path / "team.safetensors"), episodes=40, parallel=16))
@@ -46,7 +46,7 @@ def test_evaluate_recipe_writes_results_json(tmp_path):
 
 
 def test_evaluate_recipe_refuses_a_checkpoint_of_another_map(tmp_path):
-    from evaluate import run
+    from torchrl_marl_attack.experiments.config import run
 
     _checkpoint(tmp_path / "team.safetensors", "3m")
     with pytest.raises(CheckpointMismatchError, match="trained on map '3m'"):
@@ -58,7 +58,7 @@ def test_evaluate_recipe_refuses_a_checkpoint_of_another_map(tmp_path):
 
 
 def test_evaluate_recipe_runs_the_observation_attack(tmp_path):
-    from evaluate import run
+    from torchrl_marl_attack.experiments.config import run
 
     _checkpoint(tmp_path / "team.safetensors")
     summary = run(_eval_cfg(tmp_path, checkpoint=str(tmp_path / "team.safetensors"), episodes=6, parallel=6,
@@ -82,7 +82,7 @@ def test_evaluate_recipe_runs_the_observation_attack(tmp_path):
     ({"attack": "perturb", "target": "lw", "crafter": "jsma", "victim": 7}, "outside the team"),
 ])
 def test_evaluate_recipe_refuses_bad_attacks_before_any_battle(tmp_path, override, message):
-    from evaluate import run
+    from torchrl_marl_attack.experiments.config import run
 
     _checkpoint(tmp_path / "team.safetensors")
     with pytest.raises(ValueError, match=message):
@@ -106,7 +106,7 @@ def test_demo_runs_and_writes_json(tmp_path):
                                                ("null", "none"), ("NONE", "none")])
 def test_evaluate_recipe_normalises_the_attack_name_once(tmp_path, spelling, same_as):
     """attack=ABSENT is attack=absent (the victim removed), attack=null the clean team; neither crashes."""
-    from evaluate import run
+    from torchrl_marl_attack.experiments.config import run
 
     _checkpoint(tmp_path / "team.safetensors")
     common = dict(checkpoint=str(tmp_path / "team.safetensors"), episodes=8, parallel=8)
@@ -121,7 +121,7 @@ def test_evaluate_recipe_normalises_the_attack_name_once(tmp_path, spelling, sam
 
 def test_evaluate_recipe_results_equal_a_recomputation_from_the_battles(tmp_path):
     """results.json against the per-battle tensors of an independent library run on the same battles."""
-    from evaluate import run
+    from torchrl_marl_attack.experiments.config import run
 
     from torchrl_marl_attack.attacks import LocalWorstTarget, make_crafter, make_observation_attack_policy
     from torchrl_marl_attack.evaluation import evaluate
@@ -168,7 +168,7 @@ def test_evaluate_recipe_results_equal_a_recomputation_from_the_battles(tmp_path
     ({"enemy_ai": "smart"}, "enemy_ai must be one of"),
 ], ids=lambda v: str(v) if not isinstance(v, dict) else ",".join(f"{k}={x}" for k, x in v.items()))
 def test_evaluate_recipe_config_battery(tmp_path, override, message):
-    from evaluate import run
+    from torchrl_marl_attack.experiments.config import run
 
     _checkpoint(tmp_path / "team.safetensors")
     cfg = _eval_cfg(tmp_path, checkpoint=str(tmp_path / "team.safetensors"), episodes=4, parallel=4)

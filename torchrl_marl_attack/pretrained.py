@@ -27,7 +27,7 @@ from torchrl_marl_attack.utils import atomic_write
 
 __all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
            "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path", "trained_enemy_ai",
-           "resolve_adversary_path", "pretrained_adversary_path", "PRETRAINED_ADVERSARIES", "read_metadata",
+           "resolve_adversary_path", "pretrained_adversary_path", "shipped_adversary_name", "PRETRAINED_ADVERSARIES", "read_metadata",
            "read_adversary_metadata", "read_checkpoint_metadata"]
 
 FORMAT = "torchrl_marl_attack.team/1"
@@ -376,6 +376,16 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
     network.load_state_dict(load_file(path, device=str(device)))
     network.eval()
     return Adversary(network=network, metadata=meta)
+
+
+def shipped_adversary_name(prefix: str, map_name: str, victim: int = 0) -> str | None:
+    """The shipped adversary ``<prefix>_<map>`` (victim 0) or ``<prefix>_<map>_v<victim>``, None if not shipped.
+
+    >>> shipped_adversary_name("owr", "2s3z"), shipped_adversary_name("owr", "2s3z", victim=4)
+    ('owr_2s3z', None)
+    """
+    name = f"{prefix}_{map_name}" + ("" if int(victim) == 0 else f"_v{int(victim)}")
+    return name if name in PRETRAINED_ADVERSARIES else None
 
 
 def pretrained_adversary_path(name: str) -> str:

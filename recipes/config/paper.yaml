@@ -1,19 +1,28 @@
 # The paper end to end: every table and figure of the two-step attack on 2s3z.
-# python recipes/paper.py                              (shipped team and adversaries, ~14 min on 2 cores)
-# python recipes/paper.py --config-name paper_quick    (a one-minute look: few battles per cell)
-# python recipes/paper.py retrain=true                 (train the team, OW and OWR first: hours)
+# The grid and its report are declared in grid/paper.yaml; the settings below fill it in.
+# python recipes/paper.py                              (shipped team and adversaries)
+# python recipes/paper.py --config-name paper_quick    (a few minutes' look: few battles per cell)
+# python recipes/paper.py retrain=true                 (train the team and every adversary first: hours)
 team: pretrained:qmix_2s3z   # or a team .safetensors
 ow: null                     # OW adversary (.safetensors or pretrained:NAME); default: the shipped ow_2s3z
 owr: null                    # OWR adversary; default: the shipped owr_2s3z (both read the victim's view and the state)
 ow_obs: null                 # default: the shipped ow_obs_2s3z (the victim's view only, as the paper's)
 owr_obs: null                # default: the shipped owr_obs_2s3z
-retrain: false               # true: train the team, then OW and OWR, with the recipes' own configs
+retrain: false               # true: train the team, then every adversary the grid needs (settings: grid/paper.yaml)
+train_missing: false         # true: train the per-victim adversaries neither shipped nor given (about 25-60 min each
+                             # on one core; settings: grid/paper.yaml's adversaries), then run the grid
 retrain_team: []             # overrides of recipes/config/train_team.yaml, e.g. [total_steps=500000]
-retrain_adversary: []        # overrides of recipes/config/train_adversary.yaml (both OW and OWR)
-victim: 0                    # the attacked agent (2s3z: 0 and 1 are the Stalkers)
+retrain_adversary: []        # overrides of recipes/config/train_adversary.yaml (every adversary trained)
+victim: 0                    # the attacked agent of the tables (2s3z: 0 and 1 are the Stalkers)
+victims_all: all             # the per-victim table's victims (a list, or all)
+victim_targets: [lw, owr]    # the per-victim table's targets (direct control and d-JSMA)
 seed: 0
 device: cpu
 threads: 2
+launcher: local              # local (cells in this process) | ray (a Ray task per cell; pip install -e ".[ray]")
+ray_address: null            # ray: null starts or joins a local Ray; auto or ray://host:10001 reaches a cluster
+figures: true
+sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)
 
 episodes:                    # battles per cell (the paper: 500 for Table 1, 100 for the others)
   table1: 1000
@@ -35,6 +44,7 @@ output_dir: outputs/paper
 # Hydra writes nothing of its own: no run folder, no .hydra/, no log file (logs go to the console),
 # so a refused setting leaves nothing behind; the recipe creates output_dir when it writes its results
 defaults:
+  - grid: paper
   - _self_
   - override hydra/job_logging: stdout
 

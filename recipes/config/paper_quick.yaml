@@ -1,4 +1,5 @@
-# A one-minute look at recipes/paper.py: the same grid, few battles per cell, a short sweep.
+# A quick look at recipes/paper.py: the same grid, few battles per cell, a short sweep,
+# two victims in the per-victim table.
 # python recipes/paper.py --config-name paper_quick
 defaults:
   - paper
@@ -16,4 +17,5 @@ sweep_targets: [lw]
 targets: [lw, owr, owr_obs]
 gif: false
 max_iter: 20
+victims_all: [0, 2]
 output_dir: outputs/paper_quick

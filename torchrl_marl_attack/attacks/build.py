@@ -13,6 +13,7 @@ from torchrl_marl_attack.pretrained import (
     load_adversary,
     load_pretrained_adversary,
     resolve_adversary_path,
+    shipped_adversary_name,
 )
 
 __all__ = ["build_attack_policy"]
@@ -40,8 +41,9 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
 
     The victim is checked against ``env.n_agents``. For ``ow`` / ``owr`` the adversary
     is loaded with ``env`` (a checkpoint of another map, team or state size is refused);
-    with ``spec.adversary`` None, the shipped ``pretrained:<target>_<map>`` of the env's
-    map, refused if there is none.
+    with ``spec.adversary`` None, the shipped one for the map and victim
+    (:func:`~torchrl_marl_attack.pretrained.shipped_adversary_name`), refused if there is none;
+    an adversary trained for another victim is refused.
 
     Args:
         spec: the attack (a dict is read with :meth:`AttackSpec.from_dict`).
@@ -83,11 +85,15 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
         if spec.adversary is not None:
             adversary = load_adversary(resolve_adversary_path(spec.adversary), env=env, device=device)
         else:
-            name = f"{spec.target}_{env.map.name}"
-            if name not in PRETRAINED_ADVERSARIES:
-                raise ValueError(f"no shipped {spec.target} adversary for map {env.map.name!r} (shipped: "
-                                 f"{sorted(PRETRAINED_ADVERSARIES)}); pass adversary=<path>")
+            name = shipped_adversary_name(spec.target, env.map.name, victim)
+            if name is None:
+                raise ValueError(f"no shipped {spec.target} adversary for victim {victim} of map {env.map.name!r} "
+                                 f"(shipped: {sorted(PRETRAINED_ADVERSARIES)}); pass adversary=<path> (train one "
+                                 f"with recipes/train_adversary.py victim={victim})")
             adversary = load_pretrained_adversary(name, env=env, device=device)
+        if adversary.victim != victim:  # it would play another agent's part
+            raise ValueError(f"adversary {spec.adversary or name!r} was trained for victim {adversary.victim}, "
+                             f"not victim {victim}")
     target = make_target_policy(spec.target, team, victim, env.n_agents, adversary=adversary, seed=spec.seed)
     if spec.threat == "direct":
         return make_direct_control_policy(team, target)

@@ -1,6 +1,19 @@
-"""Robustness evaluations as data: one cell (:func:`evaluate_attack`), a grid of cells with its
-resume and launchers, and the report declared next to the grid."""
+"""Robustness evaluations as data: one cell (:func:`evaluate_attack`), a grid of cells keyed by
+structured keys (:class:`Grid`, :class:`CellKey`), its resumable run in-process or on Ray
+(:func:`run_grid`), and the report declared beside the grid (:func:`write_report`).
+
+    >>> from torchrl_marl_attack.experiments import Grid, run_grid, write_report
+    >>> grid = Grid.from_dict({"sections": {"direct": {"episodes": 8, "spec": {"threat": "direct"},
+    ...                                                "axes": {"target": {"values": ["random", "lw"]}}}}})
+    >>> results = run_grid(grid, "pretrained:qmix_2s3z", "outputs/doctest_grid", progress=False)  # doctest: +SKIP
+    >>> results.get("direct", target="lw")["win_rate"]  # doctest: +SKIP
+"""
 
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
+from torchrl_marl_attack.experiments.grid import AdversaryRef, Cell, CellKey, Grid
+from torchrl_marl_attack.experiments.report import check_claims, render_report, same_l1_comparison, write_report
+from torchrl_marl_attack.experiments.run import LAUNCHERS, GridResults, MissingCellError, missing_adversaries, run_grid, signature
 
-__all__ = ["evaluate_attack", "positive_int"]
+__all__ = ["evaluate_attack", "positive_int", "AdversaryRef", "Cell", "CellKey", "Grid", "GridResults",
+           "MissingCellError", "missing_adversaries", "run_grid", "signature", "LAUNCHERS", "render_report", "check_claims",
+           "same_l1_comparison", "write_report"]

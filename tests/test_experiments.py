@@ -1,0 +1,207 @@
+"""The grid as data, its run (checks first, resume, dedupe, not-run cells, launchers) and its report,
+through the library on the paper's own grid declaration (recipes/config/grid/paper.yaml) at tiny sizes."""
+
+import json
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+import torchrl_marl_attack as tma
+from torchrl_marl_attack.experiments import (
+    CellKey,
+    Grid,
+    MissingCellError,
+    missing_adversaries,
+    run_grid,
+    write_report,
+)
+from torchrl_marl_attack.experiments.report import render_table
+from torchrl_marl_attack.modules import AgentQNetwork, make_mixer
+from torchrl_marl_attack.pretrained import make_adversary_network, save_adversary, save_team
+
+CONFIG = str(Path(__file__).resolve().parents[1] / "recipes" / "config")
+TINY = ["targets=[lw,owr,owr_obs]", "episodes.table1=3", "episodes.table2=2", "episodes.sweep=2",
+        "episodes.continuous=2", "thetas=[0.5]", "djsma_thetas=[0.3,0.9]", "max_iter=4", "epsilons=[0.3]",
+        "sweep_targets=[lw]", "compile=false", "gif=false", "threads=1", "victims_all=[0,1]"]
+
+
+def _files(tmp_path, map_name="3m"):
+    env = tma.make_env(map_name, num_envs=1)
+    state_dim = env.observation_spec["state"].shape[-1]
+    team = tmp_path / f"team_{map_name}.safetensors"
+    save_team(team, AgentQNetwork(env.layout.size, env.n_actions, env.n_agents),
+              make_mixer("qmix", env.n_agents, state_dim), map_name=map_name, mixer_kind="qmix", state_dim=state_dim)
+    advs = {}
+    for name, lam, state in (("ow", 0.0, state_dim), ("owr", 0.05, state_dim), ("ow_obs", 0.0, 0),
+                             ("owr_obs", 0.05, 0)):
+        advs[name] = tmp_path / f"{name}_{map_name}.safetensors"
+        net = make_adversary_network(env.layout.size, env.n_actions, [16], state_dim=state)
+        save_adversary(advs[name], net, map_name=map_name, victim=0, obs_dim=env.layout.size,
+                       n_actions=env.n_actions, num_cells=[16], lambda_=lam, team=str(team), state_dim=state)
+    return team, advs
+
+
+def _paper_cfg(team, advs, *overrides):
+    with initialize_config_dir(config_dir=CONFIG, version_base=None):
+        return compose(config_name="paper", overrides=[f"team={team}", *(f"{k}={v}" for k, v in advs.items()),
+                                                      *TINY, *overrides])
+
+
+def _grid(cfg, n_agents=3) -> Grid:
+    return Grid.from_dict(OmegaConf.to_container(cfg.grid, resolve=True), n_agents=n_agents)
+
+
+def _timeless(summaries: dict) -> str:
+    """The summaries as JSON text without their wall times: equal iff bit for bit equal (NaN included)."""
+    return json.dumps([(str(k), {f: v for f, v in s.items() if f != "wall_s"}) for k, s in summaries.items()])
+
+
+def _run(tmp_path, cfg, **kw):
+    grid = _grid(cfg)
+    results = run_grid(grid, cfg.team, tmp_path / "out", threads=1, progress=False, **kw)
+    return grid, results
+
+
+def test_grid_keys_are_structured_and_found_by_their_fields(tmp_path):
+    team, advs = _files(tmp_path)
+    grid = _grid(_paper_cfg(team, advs))
+    key = grid.select("jsma", target="owr", theta=0.5)[0].key
+    assert key == CellKey("jsma", (("target", "owr"), ("theta", "0.5")), 0, 0)
+    assert CellKey.from_dict(key.to_dict()) == key and key.path == "jsma/target=owr/theta=0.5/v0-s0"
+    cell = grid.select("jsma", target="owr_obs", theta=0.5)[0]
+    assert (cell.spec.target, cell.adversary, cell.spec.crafter_options["theta"]) == ("owr", "owr_obs", 0.5)
+    assert [c.key.victim for c in grid.select("victims_djsma", target="lw")] == [0, 1]
+    assert grid.labels("table1", "policy")[:3] == ["none", "absent", "random"]
+    assert len({c.key for c in grid.cells}) == len(grid.cells)
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda g: g.update(cels={}), r"unknown grid key\(s\) \['cels'\]; valid keys"),
+    (lambda g: g["sections"]["jsma"].update(epsiodes=3), r"unknown section 'jsma' key\(s\) \['epsiodes'\]"),
+    (lambda g: g["sections"]["jsma"]["spec"]["crafter_options"].update(epsilon=0.3),
+     r"option .epsilon. does not apply to crafter .jsma."),
+    (lambda g: g["sections"]["table1"]["axes"]["policy"].update(worst={"threat": "direct", "target": "worst"}),
+     r"unknown target policy 'worst'"),
+    (lambda g: g.update(victims=[7]), r"victim 7 is outside the team of 3 agents"),
+    (lambda g: g["sections"]["jsma"]["spec"].update(victim=1), r"spec sets 'victim', which the grid sets"),
+    (lambda g: g["sections"]["jsma"].update(episodes=0), r"episodes must be an integer >= 1, got 0"),
+    (lambda g: g["adversaries"]["ow"].update(policy="lw"), r"policy 'lw' is not a learned target policy"),
+    (lambda g: g["sections"]["fgsm"]["axes"]["epsilon"].update(values=[]), r"values must be a non-empty list"),
+])
+def test_grid_refuses_bad_declarations(tmp_path, mutate, message):
+    team, advs = _files(tmp_path)
+    g = OmegaConf.to_container(_paper_cfg(team, advs).grid, resolve=True)
+    mutate(g)
+    with pytest.raises(ValueError, match=message):
+        Grid.from_dict(g, n_agents=3)
+
+
+def test_run_reuses_finished_cells_dedupes_and_reports_not_run(tmp_path):
+    team, advs = _files(tmp_path)
+    cfg = _paper_cfg(team, advs)
+    grid, first = _run(tmp_path, cfg)
+    # victim 1 has no OWR adversary (the test's are for victim 0): explicit not-run cells, with the reason
+    not_run = {str(k): why for k, why in first.not_run.items()}
+    assert set(not_run) == {"victims_direct/target=owr/v1-s0", "victims_djsma/target=owr/v1-s0"}
+    assert all("victim 1" in why and "train_adversary.py victim=1" in why for why in not_run.values())
+    assert missing_adversaries(grid, str(team), {"owr": [str(advs["owr"])]}) == [("owr", 1)]
+    # the victim-0 cells of the per-victim sections are the same attacks as Table 1's / d-JSMA's: run once
+    run_keys = len(grid.cells) - len(not_run)
+    assert len(first.summaries) == run_keys and first.cells_run == run_keys - 4
+    assert first.get("victims_direct", victim=0, target="lw") == first.get("table1", policy="lw")
+    out = tmp_path / "out"
+    assert not list(out.rglob("*.tmp"))
+    # a second run reuses everything; a cell without its completion mark runs again (and only it)
+    (out / "cells" / "jsma" / "target=lw" / "theta=0.5" / "v0-s0" / "cell.json").unlink()
+    _, second = _run(tmp_path, cfg)
+    assert (second.cells_run, second.cells_reused) == (1, run_keys - 1)
+    assert _timeless(second.summaries) == _timeless(first.summaries)  # the rerun cell too, bit for bit
+    # other settings are not reused: Table 1's battles (and the per-victim direct cells with them)
+    _, third = _run(tmp_path, _paper_cfg(team, advs, "episodes.table1=4"))
+    assert third.cells_run == 9 + 1  # table1's nine rows and victims_direct lw for victim 1 (v0: table1's; owr v1: not run)
+    # nor a checkpoint retrained in place: every cell that used the OWR_OBS adversary runs again
+    env = tma.make_env("3m", num_envs=1)
+    save_adversary(advs["owr_obs"], make_adversary_network(env.layout.size, env.n_actions, [16]), map_name="3m",
+                   victim=0, obs_dim=env.layout.size, n_actions=env.n_actions, num_cells=[16], lambda_=0.05,
+                   team=str(team))
+    _, fourth = _run(tmp_path, _paper_cfg(team, advs, "episodes.table1=4"))
+    assert fourth.cells_run == 3  # table1 owr_obs, jsma 0.5 + owr_obs, djsma + owr_obs
+
+
+def _row(report: str, section: str, label: str) -> list[str]:
+    text = report.split(f"\n## {section}", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in text.splitlines() if line.startswith(f"| {label} |")]
+    assert len(rows) == 1, f"expected one row {label!r} in {section!r}, found {len(rows)}"
+    return [c.strip() for c in rows[0].strip("|").split("|")]
+
+
+def _first(text: str) -> float:
+    return float(text.split()[0].rstrip("%"))
+
+
+def test_report_is_rendered_from_the_cells(tmp_path):
+    team, advs = _files(tmp_path)
+    cfg = _paper_cfg(team, advs)
+    grid, results = _run(tmp_path, cfg)
+    out = tmp_path / "out"
+    written = write_report(results, grid.report, out, command="test", figures=True)
+    report = (out / "REPORT.md").read_text()
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["meta"] == json.loads(json.dumps(written["meta"]))
+    for figure in ("jsma_theta.png", "fgsm_epsilon.png", "l1_distribution.png", "gradient_heatmap.png"):
+        assert (out / figure).stat().st_size > 0
+    by_path = {c["path"]: c["summary"] for c in on_disk["cells"]}
+    labels = {"none": "none (clean team)", "lw": "Local Worst (LW)", "owr": "OWR, victim's view + state (ours)",
+              "absent": "victim absent (diagnostic, ours)"}
+    for policy, label in labels.items():  # Table 1: reward and win of each row, from results.json's cells
+        cell = by_path[f"table1/policy={policy}/v0-s0"]
+        row = _row(report, "Table 1", label)
+        assert _first(row[3]) == pytest.approx(round(cell["mean_return"], 2))
+        assert _first(row[4]) == pytest.approx(round(100 * cell["win_rate"], 1))
+    clean = by_path["table1/policy=none/v0-s0"]["mean_return"]
+    row = _row(report, "Table 3", "d-JSMA+OWR")  # reduction against the clean team
+    djo = by_path["djsma/target=owr/v0-s0"]
+    assert _first(row[3]) == pytest.approx(round(clean - djo["mean_return"], 2))
+    assert _first(row[4]) == pytest.approx(round(djo["mean_l1"], 2))
+    assert "Left out (not in this grid): d-JSMA+OW;" in report  # ow is not among this grid's targets
+    # Table 2 is a matrix: one column per target, the paper's number in parentheses
+    assert _row(report, "Table 2: team win rate", "JSMA, theta 0.5")[1].endswith("(0.0%)")
+    # the per-victim table: victim 1's OWR cells say 'not run' and why
+    v1 = _row(report, "Every agent as victim", "1")
+    assert v1[2] == "not run" and v1[4] == "not run" and v1[1] != "not run"
+    assert "`victims_djsma/target=owr/v1-s0`: no owr adversary for victim 1" in report
+    checks = {c["claim"]: c for c in on_disk["derived"]["checks"]}
+    assert checks["clean team >= 95% win"]["holds"] == (by_path["table1/policy=none/v0-s0"]["win_rate"] >= 0.95)
+    for check in checks.values():  # a failing claim gives its reason, a holding one none
+        assert bool(check["why_not"]) == (check["holds"] is False)
+
+
+def test_a_row_the_grid_lacks_is_an_error_unless_optional(tmp_path):
+    team, advs = _files(tmp_path)
+    cfg = _paper_cfg(team, advs, "targets=[lw]", "sweep_targets=[lw]", "victims_all=[0]", "victim_targets=[lw]")
+    grid, results = _run(tmp_path, cfg)
+    table = {"title": "t", "rows": [{"label": "x", "cell": {"section": "djsma", "target": "owr"}}],
+             "columns": [{"header": "win", "metric": "win_rate", "format": "pct"}]}
+    with pytest.raises(MissingCellError, match=r"0 cells of the grid match .*'target': 'owr'"):
+        render_table(table, results)
+    assert "Left out (not in this grid): x." in "\n".join(render_table({**table, "optional": True}, results))
+
+
+def test_ray_launcher_writes_the_same_cells_as_local(tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]'")
+    team, advs = _files(tmp_path)
+    cfg = _paper_cfg(team, advs, "victims_all=[0]")
+    grid = _grid(cfg)
+    local = run_grid(grid, cfg.team, tmp_path / "local", threads=1, progress=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = run_grid(grid, cfg.team, tmp_path / "ray", threads=1, progress=False, launcher="ray")
+    finally:
+        ray.shutdown()
+    assert remote.summaries.keys() == local.summaries.keys()
+    assert _timeless(remote.summaries) == _timeless(local.summaries)  # bit for bit, wall time aside
+    for key in local.summaries:
+        assert (tmp_path / "ray" / "cells" / key.path / "cell.json").read_text() == \
+            (tmp_path / "local" / "cells" / key.path / "cell.json").read_text()

@@ -1,0 +1,298 @@
+"""Running a :class:`~torchrl_marl_attack.experiments.Grid`: checks first, resume, launchers, progress.
+
+:func:`run_grid` checks every cell, the team and each adversary before the first
+battle, then runs the cells that are not finished yet, in-process (``launcher="local"``)
+or as Ray tasks (``launcher="ray"``), each writing ``cells/<key path>/results.json``
+and then ``cell.json`` (its signature) into the output folder, atomically. A cell is
+reused only if its ``cell.json`` equals the signature it would have now: its attack
+spec, battles, seed and stream, device, and the SHA-256 of the team and adversary
+files; two cells with one signature (the same attack under two names) run once.
+
+A cell whose learned target has no adversary for its victim (none given, none shipped)
+is *not run*, with the reason, in :attr:`GridResults.not_run`; the report shows it as
+such, never as a silently missing row.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from torchrl_marl_attack.attacks import make_crafter
+from torchrl_marl_attack.attacks.spec import AttackSpec
+from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
+from torchrl_marl_attack.experiments.grid import Cell, CellKey, Grid
+from torchrl_marl_attack.pretrained import (
+    load_adversary,
+    load_team,
+    pretrained_adversary_path,
+    read_adversary_metadata,
+    read_metadata,
+    resolve_adversary_path,
+    resolve_team_path,
+    shipped_adversary_name,
+    trained_enemy_ai,
+)
+from torchrl_marl_attack.seeding import check_stream
+from torchrl_marl_attack.utils import atomic_json
+
+__all__ = ["GridResults", "MissingCellError", "run_grid", "missing_adversaries", "LAUNCHERS", "REPORT_FIELDS", "ATTACK_REPORT_FIELDS"]
+
+LAUNCHERS = ("local", "ray")
+#: summary fields a reused cell must have; a cell finished by an older version without them runs again
+REPORT_FIELDS = ("win_rate", "mean_return", "survival_rate")
+#: and, for cells with an observation attack, these (added in 0.3)
+ATTACK_REPORT_FIELDS = ("mean_l1_changed", "changed_rate")
+
+
+class MissingCellError(LookupError):
+    """A table or claim asked for a cell the grid does not have."""
+
+
+@dataclass
+class GridResults:
+    """The summaries of a finished grid, by key; the cells not run and why; what ran now."""
+
+    grid: Grid
+    summaries: dict[CellKey, dict]
+    not_run: dict[CellKey, str] = field(default_factory=dict)
+    team: str = ""
+    adversaries: dict = field(default_factory=dict)  # (label, victim) -> checkpoint path
+    cells_run: int = 0
+    cells_reused: int = 0
+
+    def find(self, section: str, victim: int | None = None, seed: int | None = None, **labels) -> list[tuple]:
+        """(key, summary or None) of every grid cell matching, in grid order (None: not run)."""
+        keys = [c.key for c in self.grid.select(section, victim, seed, **labels)]
+        return [(k, self.summaries.get(k)) for k in keys]
+
+    def get(self, section: str, victim: int | None = None, seed: int | None = None, **labels) -> dict | None:
+        """The one matching cell's summary (None if it was not run); a MissingCellError if the grid has none
+        or several (name every axis, and the victim and seed where the grid has several)."""
+        victim = self.grid.victims[0] if victim is None and len(self.grid.victims) == 1 else victim
+        seed = self.grid.seeds[0] if seed is None and len(self.grid.seeds) == 1 else seed
+        found = self.find(section, victim, seed, **labels)
+        if len(found) != 1:
+            what = dict(section=section, victim=victim, seed=seed, **labels)
+            raise MissingCellError(f"{len(found)} cells match {what} in the grid (need exactly one); "
+                                   f"sections: {list(self.grid.sections)}")
+        return found[0][1]
+
+    def to_dict(self) -> dict:
+        return {"cells": [{"key": k.to_dict(), "path": k.path, "summary": s} for k, s in self.summaries.items()],
+                "not_run": [{"key": k.to_dict(), "path": k.path, "why": why} for k, why in self.not_run.items()]}
+
+
+@functools.lru_cache(maxsize=None)
+def _digest(path: str | None, mtime_ns: int) -> str | None:
+    if path is None:
+        return None
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def file_digest(path: str | None) -> str | None:
+    """SHA-256 of a checkpoint (cached by path and modification time): a retrained file invalidates its cells."""
+    return None if path is None else _digest(path, Path(path).stat().st_mtime_ns)
+
+
+def signature(cell: Cell, team: str, adversary: str | None, *, stream: str, device: str) -> dict:
+    """What a cell's summary depends on; its ``cell.json``. The key is not part of it (the same attack under
+    two names is one computation)."""
+    spec = cell.spec.to_dict()
+    spec["adversary"] = adversary
+    return {"spec": spec, "episodes": int(cell.episodes), "team": team, "team_sha256": file_digest(team),
+            "adversary_sha256": file_digest(adversary), "stream": stream, "device": str(device)}
+
+
+def _finished(folder: Path, sig: dict) -> dict | None:
+    done, results = folder / "cell.json", folder / "results.json"
+    if done.exists() and results.exists() and json.loads(done.read_text()) == sig:
+        summary = json.loads(results.read_text())
+        needed = REPORT_FIELDS + (ATTACK_REPORT_FIELDS if summary.get("attack") == "perturb" else ())
+        if all(k in summary for k in needed):
+            return summary
+    return None
+
+
+def run_cell_task(task: dict) -> dict:
+    """One cell (a plain-data task, so that a Ray worker can run it): evaluate, then write every folder of it.
+
+    ``task``: ``spec`` (dict), ``team``, ``episodes``, ``seed``, ``stream``, ``device``, ``threads``,
+    ``signature`` and ``folders`` (the cells with this signature). Returns the summary.
+    """
+    summary = evaluate_attack(AttackSpec.from_dict(task["spec"]), task["team"], episodes=task["episodes"],
+                              seed=task["seed"], stream=task["stream"], device=task["device"],
+                              threads=task["threads"])
+    summary = json.loads(json.dumps(summary))  # as a reused cell reads it back: one form, fresh or not
+    for folder in task["folders"]:
+        atomic_json(summary, Path(folder) / "results.json")
+        atomic_json(task["signature"], Path(folder) / "cell.json")  # after results.json: a kill in between reruns it
+    return summary
+
+
+def _resolve_adversary(grid: Grid, cell: Cell, map_name: str, overrides: dict) -> tuple[str | None, str | None]:
+    """(checkpoint path, None) for a cell's learned target, or (None, why it cannot run)."""
+    if cell.adversary is None:
+        return (resolve_adversary_path(cell.spec.adversary) if cell.spec.adversary else None), None
+    ref = grid.adversaries[cell.adversary]
+    victim = cell.key.victim
+    given = overrides.get(cell.adversary) or ref.checkpoint
+    given = [given] if isinstance(given, str) else list(given or [])
+    for checkpoint in given:  # each for the victim its metadata names
+        path = resolve_adversary_path(checkpoint)
+        if int(read_adversary_metadata(path)["victim"]) == victim:
+            return path, None
+    name = shipped_adversary_name(ref.shipped, map_name, victim) if ref.shipped else None
+    if name is not None:
+        return pretrained_adversary_path(name), None
+    return None, (f"no {cell.adversary} adversary for victim {victim}: none given"
+                  + (f" for it ({given} is for another victim)" if given else "")
+                  + (f", none shipped as {ref.shipped}_{map_name}_v{victim}" if ref.shipped else "")
+                  + f"; train one: python recipes/train_adversary.py victim={victim} ...")
+
+
+def missing_adversaries(grid: Grid, team: str, adversaries: dict | None = None) -> list[tuple[str, int]]:
+    """The (label, victim) of every learned target the grid needs with no adversary given or shipped."""
+    map_name = read_metadata(resolve_team_path(team))["map"]
+    overrides = {k: v for k, v in (adversaries or {}).items() if v}
+    return sorted({(c.adversary, c.key.victim) for c in grid.cells if c.adversary is not None
+                   and _resolve_adversary(grid, c, map_name, overrides)[1] is not None})
+
+
+def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 2, stream: str = "report",
+             launcher: str = "local", ray_address: str | None = None, adversaries: dict | None = None,
+             progress: bool = True) -> GridResults:
+    """Runs every cell of ``grid`` not finished yet in ``output_dir``; returns all summaries.
+
+    Args:
+        team: the team checkpoint (path or ``pretrained:NAME``).
+        device, threads, stream: of every cell (``threads``: torch's CPU threads, in each Ray task too).
+        launcher: ``"local"`` (in this process) or ``"ray"`` (a Ray task per cell; ``ray_address`` reaches a
+            cluster, None starts or joins a local Ray). Both run the same function on the same data.
+        adversaries: label -> checkpoint (or a list of them, each for the victim it was trained for),
+            overriding the grid's ``checkpoint`` of that label.
+    """
+    if launcher not in LAUNCHERS:
+        raise ValueError(f"unknown launcher {launcher!r}; choose one of {list(LAUNCHERS)}")
+    if launcher == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ImportError("launcher='ray' needs Ray: pip install -e '.[ray]'") from None
+    stream = check_stream(stream)
+    threads = positive_int(threads, "threads")
+    overrides = {k: v for k, v in (adversaries or {}).items() if v}
+    unknown = [k for k in overrides if k not in grid.adversaries]
+    if unknown:
+        raise ValueError(f"adversary override(s) {unknown} name no adversary of the grid; its adversaries: "
+                         f"{sorted(grid.adversaries)}")
+    out = Path(output_dir)
+    team_path = resolve_team_path(team)
+    meta = read_metadata(team_path)
+    map_name = meta["map"]
+
+    # ---- every check before the first battle: team, adversaries (map, sizes, victim), crafters
+    import torchrl_marl_attack as tma
+
+    env = tma.make_env(map_name, num_envs=1, enemy_ai=trained_enemy_ai(meta))
+    load_team(team_path, env=env)
+    paths, not_run, loaded = {}, {}, {}
+    for cell in grid.cells:
+        path, why = _resolve_adversary(grid, cell, map_name, overrides)
+        if why is not None:
+            not_run[cell.key] = why
+            continue
+        paths[cell.key] = path
+        if path is not None and path not in loaded:
+            loaded[path] = load_adversary(path, env=env)
+        if path is not None and loaded[path].victim != cell.key.victim:
+            raise ValueError(f"cell {cell.key}: adversary {path} was trained for victim {loaded[path].victim}, "
+                             f"not victim {cell.key.victim}")
+        if cell.spec.crafter is not None:
+            make_crafter(cell.spec.crafter, layout=env.layout, **cell.spec.crafter_options)
+    adversary_paths = {(c.adversary, c.key.victim): paths[c.key] for c in grid.cells
+                       if c.adversary is not None and c.key in paths}
+
+    # ---- resume: finished cells are read back; the others grouped by signature
+    summaries, tasks = {}, {}
+    for cell in grid.cells:
+        if cell.key in not_run:
+            continue
+        sig = signature(cell, team_path, paths[cell.key], stream=stream, device=device)
+        folder = out / "cells" / cell.key.path
+        done = _finished(folder, sig)
+        if done is not None:
+            summaries[cell.key] = done
+            continue
+        h = json.dumps(sig, sort_keys=True)
+        if h not in tasks:
+            tasks[h] = {"spec": sig["spec"], "team": team_path, "episodes": cell.episodes, "seed": cell.key.seed,
+                        "stream": stream, "device": str(device), "threads": threads, "signature": sig,
+                        "folders": [], "keys": [], "kind": (cell.spec.threat, cell.spec.crafter)}
+        tasks[h]["folders"].append(str(folder))
+        tasks[h]["keys"].append(cell.key)
+    reused = len(summaries)
+    todo = list(tasks.values())
+    if progress:
+        print(f"grid: {len(grid.cells)} cells, {reused} finished earlier, {len(todo)} to run"
+              + (f", {len(not_run)} not run (no adversary)" if not_run else "") + f"; launcher {launcher}", flush=True)
+    run = _run_ray if launcher == "ray" else _run_local
+    for task, summary in run(todo, progress, ray_address):
+        for key in task["keys"]:
+            summaries[key] = summary
+    ordered = {c.key: summaries[c.key] for c in grid.cells if c.key in summaries}
+    return GridResults(grid, ordered, {k: not_run[k] for k in sorted(not_run)}, team_path, adversary_paths,
+                       cells_run=len(todo), cells_reused=reused)
+
+
+def _line(k: int, n: int, task: dict, summary: dict, start: float, left_s: float | None) -> str:
+    names = ", ".join(str(key) for key in task["keys"])
+    left = "" if left_s is None else f", about {left_s / 60:.1f} min left"
+    return (f"[{k}/{n}] {names}: {task['episodes']} battles, win {summary['win_rate']:.1%}, reward "
+            f"{summary['mean_return']:.2f}; elapsed {(time.perf_counter() - start) / 60:.1f} min{left}")
+
+
+def _run_local(tasks: list[dict], progress: bool, _address=None):
+    """The tasks one after the other, with the time left (seconds per battle by kind of cell so far)."""
+    start, per_battle = time.perf_counter(), {}
+    for k, task in enumerate(tasks, 1):
+        t0 = time.perf_counter()
+        summary = run_cell_task(task)
+        torch.set_num_threads(task["threads"])
+        per_battle.setdefault(task["kind"], []).append((time.perf_counter() - t0) / task["episodes"])
+        known = {kd: sum(v) / len(v) for kd, v in per_battle.items()}
+        guess = max(known.values(), default=0.0)  # a kind not seen yet: as slow as the slowest so far
+        left = sum(t["episodes"] * known.get(t["kind"], guess) for t in tasks[k:])
+        if progress:
+            print(_line(k, len(tasks), task, summary, start, left), flush=True)
+        yield task, summary
+
+
+def _run_ray(tasks: list[dict], progress: bool, address: str | None):
+    """A Ray task per cell (each asks for ``threads`` CPUs), results as they finish; Ray is only imported here."""
+    import ray
+
+    if not tasks:
+        return
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)  # None: start or join a local Ray
+    remote = ray.remote(run_cell_task)
+    start = time.perf_counter()
+    pending = {remote.options(num_cpus=task["threads"]).remote({k: v for k, v in task.items() if k != "keys"}): task
+               for task in tasks}
+    done_count = 0
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        task = pending.pop(ready[0])
+        summary = ray.get(ready[0])
+        done_count += 1
+        if progress:
+            print(_line(done_count, len(tasks), task, summary, start, None), flush=True)
+        yield task, summary
