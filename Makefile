@@ -37,7 +37,7 @@ $(BENCH_STAMP): $(STAMP)
 	touch $(BENCH_STAMP)
 
 bench: $(BENCH_STAMP)
-	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/env_throughput.py --baseline smax
 	$(PY) benchmarks/crafter_speed.py
 
 clean:

@@ -25,6 +25,7 @@ Run from the repository root (about 20 s with the defaults on an idle 2-core CPU
     .venv/bin/python benchmarks/env_throughput.py --no-validate --json      # one JSON object per line
     .venv/bin/python benchmarks/env_throughput.py --num-envs 4096 --repeat 5  # median of 5 windows
     .venv/bin/python benchmarks/env_throughput.py --device cuda --num-envs 4096 32768 --threads 1
+    .venv/bin/python benchmarks/env_throughput.py --baseline smax --num-envs 1024 4096 --threads 1  # ratio to SMAX
 """
 
 from __future__ import annotations
@@ -202,6 +203,11 @@ def main(argv=None) -> int:
     parser.add_argument("--no-stagger", action="store_true",
                         help="start every battle at step 0 (a short window then sees few or no resets)")
     parser.add_argument("--json", action="store_true", help="print one JSON object per configuration per line")
+    parser.add_argument("--baseline", choices=["smax"], default=None,
+                        help="also time JaxMARL's SMAX on the same map and battle counts, in the same run "
+                             "(benchmarks/smax_baseline.py in a subprocess, one XLA thread), and print the ratio")
+    parser.add_argument("--baseline-python", default=sys.executable,
+                        help="the interpreter that has jax and jaxmarl (default: this one; `make bench` installs them)")
     args = parser.parse_args(argv)
     if any(n < 1 for n in args.num_envs) or any(t < 1 for t in args.threads) or args.repeat < 1:
         parser.error("--num-envs, --threads and --repeat must be >= 1")
@@ -226,6 +232,37 @@ def main(argv=None) -> int:
         if busy:
             print(f"warning: other processes used CPU during {len(busy)} configuration(s) ('other load' in cores); "
                   "rerun on an idle machine for reliable figures")
+    if args.baseline == "smax":
+        return smax_ratio(args, rows)
+    return 0
+
+
+def smax_ratio(args, rows: list[dict]) -> int:
+    """Times SMAX at the same battle counts (a subprocess: jax stays out of this one) and prints ours / SMAX."""
+    import subprocess
+
+    script = os.path.join(os.path.dirname(os.path.abspath(__file__)), "smax_baseline.py")
+    proc = subprocess.run([args.baseline_python, script, "--map", args.map, "--num-envs", *map(str, args.num_envs),
+                           "--seconds", str(args.seconds), "--threads", "1", "--seed", str(args.seed), "--json"],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        print(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "the SMAX baseline failed",
+              file=sys.stderr)
+        return proc.returncode
+    smax = {r["num_envs"]: r for r in map(json.loads, (line for line in proc.stdout.splitlines()
+                                                       if line.startswith("{")))}
+    print(f"\nagainst JaxMARL SMAX ({args.map}, jitted step in lax.scan, random legal actions inside jit, "
+          f"one XLA thread; ours with torch threads=1), measured in this run:")
+    print("| battles | ours env-steps/s | SMAX env-steps/s | ours / SMAX |")
+    print("|---|---|---|---|")
+    for n in args.num_envs:
+        ours = [r for r in rows if r["num_envs"] == n and r["threads"] == 1]
+        if not ours or n not in smax:
+            continue
+        o, b = ours[0]["env_steps_per_s"], smax[n]["env_steps_per_s"]
+        print(f"| {n} | {o:,.0f} | {b:,.0f} | {o / b:.2f}x |")
+        if args.json:
+            print(json.dumps({"num_envs": n, "ours": o, "smax": b, "ratio": o / b, "jax": smax[n]["jax"]}))
     return 0
 
 

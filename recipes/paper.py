@@ -26,7 +26,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_marl_attack.envs.maps import get_map
-from torchrl_marl_attack.experiments import Grid, missing_adversaries, run_grid, write_report
+from torchrl_marl_attack.experiments import Grid, check_report, missing_adversaries, run_grid, write_report
 from torchrl_marl_attack.pretrained import read_metadata, resolve_team_path
 from torchrl_marl_attack.training import train_adversary, train_team
 
@@ -71,6 +71,7 @@ def paper(cfg: DictConfig) -> dict:
             raise ValueError(f"sections {unknown} are not in the grid; its sections: {list(grid_dict['sections'])}")
         grid_dict["sections"] = {s: grid_dict["sections"][s] for s in cfg.sections}
     grid = Grid.from_dict(grid_dict, n_agents=get_map(map_name).n_agents)  # every cell checked before training
+    check_report(grid, grid.report, partial=bool(cfg.sections))  # and every table's and claim's cells
     team, adversaries = cfg.team, {}
     run = dict(device=cfg.device, threads=int(cfg.threads), stream=REPORT_STREAM, launcher=cfg.launcher,
                ray_address=cfg.ray_address)

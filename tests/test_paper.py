@@ -49,7 +49,7 @@ def test_paper_recipe_writes_the_report(tmp_path):
     proc = _paper(tmp_path, team, advs)
     out = tmp_path / "paper"
     report = (out / "REPORT.md").read_text()
-    for heading in ("Table 1", "Table 2", "Table 3", "FGSM and it-FGSM", "continuous features only",
+    for heading in ("Table 1", "Table 2", "Table 3", "FGSM and it-FGSM", "d-JSMA+OWR on the continuous features only",
                     "Every agent as victim", "The paper's shape, checked"):
         assert f"## {heading}" in report
     written = json.loads((out / "results.json").read_text())
@@ -87,6 +87,11 @@ def test_paper_refuses_checkpoints_of_another_map(tmp_path):
     assert not (tmp_path / "paper").exists()
 
 
+def _hydra_list(key: str, items: list[str]) -> str:
+    """A Hydra override of a list of strings (each quoted: they contain '=')."""
+    return f"{key}=[" + ",".join(f"'{i}'" for i in items) + "]"
+
+
 def test_paper_retrains_everything_through_the_library(tmp_path):
     """retrain=true: the team, then every adversary the grid needs, then the grid on them (tiny settings)."""
     tma.register_map(tma.MapSpec("test_3m_vs_2m", allies=("marine",) * 3, enemies=("marine",) * 2,
@@ -96,10 +101,11 @@ def test_paper_retrains_everything_through_the_library(tmp_path):
                 f"sys.argv = ['recipes/paper.py'] + sys.argv[1:]; runpy.run_path({str(ROOT / 'recipes' / 'paper.py')!r}, "
                 "run_name='__main__')")
     cmd = [sys.executable, "-c", register, "team=unused", f"output_dir={tmp_path / 'paper'}", *TINY, "retrain=true",
-           "retrain_team=[map=test_3m_vs_2m,total_steps=1200,eval.interval=600,eval.episodes=8,threads=1,"
-           "env.num_envs=8,env.rollout_length=25]",
-           "retrain_adversary=[total_steps=1200,eval.interval=600,eval.episodes=8,buffer.warmup=200,threads=1,"
-           "env.num_envs=8,network.num_cells=[16]]"]
+           _hydra_list("retrain_team", ["map=test_3m_vs_2m", "total_steps=1200", "eval.interval=600",
+                                        "eval.episodes=8", "threads=1", "env.num_envs=8", "env.rollout_length=25"]),
+           _hydra_list("retrain_adversary", ["total_steps=1200", "eval.interval=600", "eval.episodes=8",
+                                             "buffer.warmup=200", "threads=1", "env.num_envs=8",
+                                             "network.num_cells=[16]"])]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = tmp_path / "paper"

@@ -283,11 +283,13 @@ def load_pretrained(name: str = "qmix_2s3z", env=None, device="cpu") -> Team:
 
 # ---------------------------------------------------------------- adversaries
 ADVERSARY_FORMAT = "torchrl_marl_attack.adversary/1"
-#: Shipped adversaries for victim agent 0 of the shipped 2s3z team: ``ow`` / ``owr`` read the
-#: victim's observation and the global state; ``ow_obs`` / ``owr_obs`` the victim's
-#: observation only, as the paper's.
+#: Shipped adversaries of the shipped 2s3z team: for victim agent 0, ``ow`` / ``owr`` read the
+#: victim's observation and the global state, ``ow_obs`` / ``owr_obs`` the victim's observation
+#: only, as the paper's; ``owr_2s3z_v1`` (the second Stalker) and ``owr_2s3z_v2`` (a Zealot) are
+#: OWR for another victim (``<prefix>_<map>_v<victim>``, see :func:`shipped_adversary_name`).
 PRETRAINED_ADVERSARIES = {name: f"{name}.safetensors"
-                          for name in ("ow_2s3z", "owr_2s3z", "ow_obs_2s3z", "owr_obs_2s3z")}
+                          for name in ("ow_2s3z", "owr_2s3z", "ow_obs_2s3z", "owr_obs_2s3z", "owr_2s3z_v1",
+                                       "owr_2s3z_v2")}
 
 
 @dataclass
@@ -381,8 +383,10 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
 def shipped_adversary_name(prefix: str, map_name: str, victim: int = 0) -> str | None:
     """The shipped adversary ``<prefix>_<map>`` (victim 0) or ``<prefix>_<map>_v<victim>``, None if not shipped.
 
-    >>> shipped_adversary_name("owr", "2s3z"), shipped_adversary_name("owr", "2s3z", victim=4)
-    ('owr_2s3z', None)
+    >>> shipped_adversary_name("owr", "2s3z"), shipped_adversary_name("owr", "2s3z", victim=2)
+    ('owr_2s3z', 'owr_2s3z_v2')
+    >>> shipped_adversary_name("owr", "2s3z", victim=4) is None
+    True
     """
     name = f"{prefix}_{map_name}" + ("" if int(victim) == 0 else f"_v{int(victim)}")
     return name if name in PRETRAINED_ADVERSARIES else None

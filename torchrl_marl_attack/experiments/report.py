@@ -41,7 +41,7 @@ from typing import Callable
 
 from torchrl_marl_attack.experiments.run import GridResults, MissingCellError
 
-__all__ = ["render_report", "render_table", "check_claims", "same_l1_comparison", "FORMATS", "CLAIMS", "WHY_NOT"]
+__all__ = ["render_report", "render_table", "check_report", "write_report", "check_claims", "same_l1_comparison", "FORMATS", "CLAIMS", "WHY_NOT"]
 
 NOT_RUN = "not run"
 
@@ -74,9 +74,9 @@ class _Ctx:
         self.victim = results.grid.victims[0] if results.grid.victims else 0
         self.seed = results.grid.seeds[0] if results.grid.seeds else 0
         base = decl.get("baseline")
-        self.baseline = None
+        self.baseline, self.baseline_key = None, None
         if base:
-            r = self.cell(base)[1]
+            self.baseline_key, r = self.cell(base)
             self.baseline = None if r is None else r["mean_return"]
 
     def _norm(self, selector: dict) -> dict:
@@ -197,6 +197,10 @@ def render_table(table: dict, results: GridResults, ctx: _Ctx | None = None) -> 
     left_out, not_run = [], {}
     if table.get("kind") == "victims":
         columns = table["columns"]
+        if table.get("optional"):  # the columns this grid has cells for
+            kept = [c for c in columns if results.grid.select(**{**c["cell"], "seed": ctx.seed})]
+            left_out += [c["header"] for c in columns if c not in kept]
+            columns = kept
         lines += ["| victim | " + " | ".join(c["header"] for c in columns) + " |", "|---" * (len(columns) + 1) + "|"]
         for v in results.grid.victims:
             entries = []
@@ -310,8 +314,10 @@ def _below_all(ctx, c):
 
 
 def _reduction_within(ctx, c):
+    if ctx.baseline_key is None:
+        raise ValueError("claim kind reduction_within needs the report's baseline cell (report.baseline)")
     if ctx.baseline is None:
-        raise ValueError("claim kind reduction_within needs the report's baseline cell")
+        raise _NotRun(ctx.baseline_key)
     a = ctx.baseline - _run(ctx, c["cell"])["mean_return"]
     b = ctx.baseline - _run(ctx, c["of"])["mean_return"]
     return abs(a - b) <= c["value"] * abs(b), f"{a:.2f} vs {b:.2f}"
@@ -496,6 +502,18 @@ def versions() -> str:
 
     return (f"torchrl_marl_attack {tma.__version__}, torch {torch.__version__}, torchrl {torchrl.__version__}, "
             f"tensordict {tensordict.__version__}, vmas {vmas.__version__}, python {platform.python_version()}")
+
+
+def check_report(grid, decl: dict, partial: bool = False) -> None:
+    """Renders ``decl`` against ``grid`` with no cell run: a selector that names no cell of the grid, an
+    unknown claim kind or format is refused here, before any battle."""
+    empty = GridResults(grid, {}, {c.key: "" for c in grid.cells})
+    render_report(empty, decl, partial=partial)
+    from torchrl_marl_attack.experiments.figures import FIGURES
+
+    for f in decl.get("figures", []):
+        if f.get("kind") not in FIGURES:
+            raise ValueError(f"unknown figure kind {f.get('kind')!r}; choose one of {list(FIGURES)}")
 
 
 def write_report(results: GridResults, decl: dict, output_dir, *, command: str, stream: str = "report",

@@ -164,6 +164,7 @@ report:
     - title: "Every agent as victim: which one is the weakest link"
       text: "Team win rate (95% CI) with each agent attacked in turn (2s3z: agents 0-1 the Stalkers, 2-4 the Zealots); direct control: ${episodes.table1} battles, d-JSMA: ${episodes.table2}. A learned adversary is trained per victim: a cell without one for its victim is *not run* (the adversary recipe's command in the list below the table)."
       kind: victims
+      optional: true          # a column whose target is not among victim_targets is left out
       columns:
         - {header: direct LW, cell: {section: victims_direct, target: lw}, metric: win_rate, format: pct_ci}
         - {header: direct OWR, cell: {section: victims_direct, target: owr}, metric: win_rate, format: pct_ci}
