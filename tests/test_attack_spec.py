@@ -259,7 +259,7 @@ def test_build_time_refusals(team_path, adversary_path, tmp_path):
         build_attack_policy(AttackSpec("direct", target="lw", victim=3), team, env)
     with pytest.raises(ValueError, match=r"victim 5 is outside the team of 3"):
         build_attack_policy(AttackSpec(victim=5), team, env)
-    with pytest.raises(ValueError, match=r"no shipped ow adversary for map '3m' \(shipped: \['ow_2s3z'.*pass adversary="):
+    with pytest.raises(ValueError, match=r"no shipped ow adversary for victim 0 of map '3m' \(shipped: \['ow_2s3z'.*pass adversary="):
         build_attack_policy(AttackSpec("direct", target="ow"), team, env)
     with pytest.raises(CheckpointMismatchError, match=r"trained on map '2s3z', the env is '3m'"):
         build_attack_policy(AttackSpec("direct", target="owr", adversary="pretrained:owr_2s3z"), team, env)
@@ -269,3 +269,20 @@ def test_build_time_refusals(team_path, adversary_path, tmp_path):
         build_attack_policy(AttackSpec("direct", target="ow", adversary=str(adversary_path), victim=2), team, env)
     with pytest.raises(ValueError, match=r"unknown attack spec key\(s\) \['attack'\]"):
         build_attack_policy({"attack": "none"}, team, env)
+
+
+def test_the_default_adversary_is_the_one_shipped_for_the_victim():
+    from torchrl_marl_attack.pretrained import load_pretrained
+
+    env = tma.make_env("2s3z", num_envs=2)
+    team = load_pretrained("qmix_2s3z", env=env)
+    policy = build_attack_policy(AttackSpec("direct", target="owr", victim=2), team, env)  # pretrained:owr_2s3z_v2
+    from torchrl_marl_attack.attacks import LearnedTarget
+    from torchrl_marl_attack.pretrained import load_pretrained_adversary
+
+    learned = [m for m in policy.modules() if isinstance(m, LearnedTarget)]
+    shipped = load_pretrained_adversary("owr_2s3z_v2").network.state_dict()
+    assert len(learned) == 1 and learned[0].victim == 2
+    assert all(torch.equal(v, shipped[k]) for k, v in learned[0].adversary.state_dict().items())
+    with pytest.raises(ValueError, match=r"no shipped owr adversary for victim 3 of map '2s3z'.*victim=3"):
+        build_attack_policy(AttackSpec("direct", target="owr", victim=3), team, env)

@@ -43,7 +43,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
     is loaded with ``env`` (a checkpoint of another map, team or state size is refused);
     with ``spec.adversary`` None, the shipped one for the map and victim
     (:func:`~torchrl_marl_attack.pretrained.shipped_adversary_name`), refused if there is none;
-    an adversary trained for another victim is refused.
+    an adversary trained for another victim is refused by the target policy.
 
     Args:
         spec: the attack (a dict is read with :meth:`AttackSpec.from_dict`).
@@ -91,9 +91,6 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
                                  f"(shipped: {sorted(PRETRAINED_ADVERSARIES)}); pass adversary=<path> (train one "
                                  f"with recipes/train_adversary.py victim={victim})")
             adversary = load_pretrained_adversary(name, env=env, device=device)
-        if adversary.victim != victim:  # it would play another agent's part
-            raise ValueError(f"adversary {spec.adversary or name!r} was trained for victim {adversary.victim}, "
-                             f"not victim {victim}")
     target = make_target_policy(spec.target, team, victim, env.n_agents, adversary=adversary, seed=spec.seed)
     if spec.threat == "direct":
         return make_direct_control_policy(team, target)

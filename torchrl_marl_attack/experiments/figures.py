@@ -142,7 +142,7 @@ def _l1_ecdf(results, fig_decl, path, **_):
         ax.set_ylabel("share of attacked steps <= L1")
     axes.flat[0].legend(fontsize=7, loc="lower right")
     fig.suptitle(f"L1 perturbation per attacked step (ECDF); dotted: the paper's mean L1 of d-JSMA+OWR "
-                 f"({PAPER_DJSMA_OWR_L1})", fontsize=9)
+                 f"({PAPER_DJSMA_OWR_L1})", fontsize=9, y=1.03)
     _save(fig, path)
     return "L1 per attacked step, one panel per target (ECDF)"
 
