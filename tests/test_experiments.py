@@ -172,6 +172,10 @@ def test_report_is_rendered_from_the_cells(tmp_path):
     v1 = _row(report, "Every agent as victim", "1")
     assert v1[2] == "not run" and v1[4] == "not run" and v1[1] != "not run"
     assert "`victims_djsma/target=owr/v1-s0`: no owr adversary for victim 1" in report
+    # the time table counts each computation once (here every one ran now): as many as run_grid ran
+    timing = report.split("## Time by kind of cell", 1)[1].split("\n## ", 1)[0]
+    rows = [line.strip("|").split("|") for line in timing.splitlines() if line.startswith("| ") and "---" not in line]
+    assert sum(int(r[2]) for r in rows[1:]) == results.cells_run
     checks = {c["claim"]: c for c in on_disk["derived"]["checks"]}
     assert checks["clean team >= 95% win"]["holds"] == (by_path["table1/policy=none/v0-s0"]["win_rate"] >= 0.95)
     for check in checks.values():  # a failing claim gives its reason, a holding one none

@@ -37,6 +37,7 @@ explanation computed from the run (:data:`WHY_NOT`).
 from __future__ import annotations
 
 import itertools
+import json
 from typing import Callable
 
 from torchrl_marl_attack.experiments.run import GridResults, MissingCellError
@@ -455,6 +456,7 @@ def render_report(results: GridResults, decl: dict, header: list[str] | None = N
         shown = {True: "yes", False: "no", None: NOT_RUN}
         lines += [f"| {c['claim']} | {shown[c['holds']]} | {c['measured']} | {c['why_not'] or ''} |" for c in checks]
         lines += ["", "The README's \"Differences from the paper\" section has the experiments behind each reason.", ""]
+    lines += timing_lines(results)
     if results.not_run:
         lines += ["## Cells not run", ""] + [f"- `{k}`: {why}" for k, why in results.not_run.items()] + [""]
     return "\n".join(lines), {"checks": checks, "baseline_reward": ctx.baseline}
@@ -502,6 +504,32 @@ def versions() -> str:
 
     return (f"torchrl_marl_attack {tma.__version__}, torch {torch.__version__}, torchrl {torchrl.__version__}, "
             f"tensordict {tensordict.__version__}, vmas {vmas.__version__}, python {platform.python_version()}")
+
+
+def timing_lines(results: GridResults) -> list[str]:
+    """Where the battle time went: each kind of cell (threat model, crafter) with its cells, battles and
+    seconds (the cells' own ``wall_s``, from whichever run computed them), largest first."""
+    kinds: dict[tuple, list] = {}
+    seen = set()
+    cells = {c.key: c for c in results.grid.cells}
+    for key, r in results.summaries.items():
+        cell = cells[key]
+        sig = (json.dumps(cell.spec.to_dict(), sort_keys=True), cell.adversary, cell.episodes)
+        if sig in seen:  # one computation under two names counts once
+            continue
+        seen.add(sig)
+        k = kinds.setdefault((r.get("attack"), r.get("crafter")), [0, 0, 0.0])
+        k[0], k[1], k[2] = k[0] + 1, k[1] + int(r.get("episodes", 0)), k[2] + float(r.get("wall_s", 0.0))
+    if not kinds:
+        return []
+    total = sum(v[2] for v in kinds.values()) or 1.0
+    lines = ["## Time by kind of cell", "", "The battles' own wall time of each cell (as recorded when it ran; a "
+             "reused cell keeps the time of the run that computed it), by threat model and crafter.", "",
+             "| threat | crafter | cells | battles | seconds | ms per battle | share |", "|---|---|---|---|---|---|---|"]
+    for (threat, crafter), (cells, battles, secs) in sorted(kinds.items(), key=lambda kv: -kv[1][2]):
+        lines.append(f"| {threat} | {crafter or '-'} | {cells} | {battles} | {secs:.0f} | "
+                     f"{1000 * secs / max(battles, 1):.1f} | {_pct(secs / total)} |")
+    return lines + [""]
 
 
 def check_report(grid, decl: dict, partial: bool = False) -> None:
