@@ -8,11 +8,7 @@
     python recipes/evaluate.py attack=perturb target=lw crafter=djsma episodes=200
     python recipes/evaluate.py attack=perturb target=lw crafter=jsma crafter_options.theta=0.9
 
-``results.json`` (in ``output_dir``) holds ``win_rate``, ``mean_return``, their 95%
-confidence intervals, ``episodes`` and the run's settings; an attacked run
-(``attack=perturb``) adds ``target_success_rate``, ``misclassification_rate``,
-``mean_l1``, ``mean_l0``, ``mean_linf`` (per attacked step, with intervals). It is
-written atomically.
+A Hydra front over :mod:`torchrl_marl_attack.experiments.config` (what it does, what it writes, its checks).
 """
 
 from __future__ import annotations

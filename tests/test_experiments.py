@@ -18,29 +18,12 @@ from torchrl_marl_attack.experiments import (
     write_report,
 )
 from torchrl_marl_attack.experiments.report import render_table
-from torchrl_marl_attack.modules import AgentQNetwork, make_mixer
-from torchrl_marl_attack.pretrained import make_adversary_network, save_adversary, save_team
+from torchrl_marl_attack.pretrained import make_adversary_network, save_adversary
+
+from tiny_checkpoints import TINY as TINY_BASE, tiny_checkpoints
 
 CONFIG = str(Path(__file__).resolve().parents[1] / "recipes" / "config")
-TINY = ["targets=[lw,owr,owr_obs]", "episodes.table1=3", "episodes.table2=2", "episodes.sweep=2",
-        "episodes.continuous=2", "thetas=[0.5]", "djsma_thetas=[0.3,0.9]", "max_iter=4", "epsilons=[0.3]",
-        "sweep_targets=[lw]", "compile=false", "gif=false", "threads=1", "victims_all=[0,1]"]
-
-
-def _files(tmp_path, map_name="3m"):
-    env = tma.make_env(map_name, num_envs=1)
-    state_dim = env.observation_spec["state"].shape[-1]
-    team = tmp_path / f"team_{map_name}.safetensors"
-    save_team(team, AgentQNetwork(env.layout.size, env.n_actions, env.n_agents),
-              make_mixer("qmix", env.n_agents, state_dim), map_name=map_name, mixer_kind="qmix", state_dim=state_dim)
-    advs = {}
-    for name, lam, state in (("ow", 0.0, state_dim), ("owr", 0.05, state_dim), ("ow_obs", 0.0, 0),
-                             ("owr_obs", 0.05, 0)):
-        advs[name] = tmp_path / f"{name}_{map_name}.safetensors"
-        net = make_adversary_network(env.layout.size, env.n_actions, [16], state_dim=state)
-        save_adversary(advs[name], net, map_name=map_name, victim=0, obs_dim=env.layout.size,
-                       n_actions=env.n_actions, num_cells=[16], lambda_=lam, team=str(team), state_dim=state)
-    return team, advs
+TINY = [*TINY_BASE, "victims_all=[0,1]"]
 
 
 def _paper_cfg(team, advs, *overrides):
@@ -65,7 +48,7 @@ def _run(tmp_path, cfg, **kw):
 
 
 def test_grid_keys_are_structured_and_found_by_their_fields(tmp_path):
-    team, advs = _files(tmp_path)
+    team, advs = tiny_checkpoints(tmp_path)
     grid = _grid(_paper_cfg(team, advs))
     key = grid.select("jsma", target="owr", theta=0.5)[0].key
     assert key == CellKey("jsma", (("target", "owr"), ("theta", "0.5")), 0, 0)
@@ -91,7 +74,7 @@ def test_grid_keys_are_structured_and_found_by_their_fields(tmp_path):
     (lambda g: g["sections"]["fgsm"]["axes"]["epsilon"].update(values=[]), r"values must be a non-empty list"),
 ])
 def test_grid_refuses_bad_declarations(tmp_path, mutate, message):
-    team, advs = _files(tmp_path)
+    team, advs = tiny_checkpoints(tmp_path)
     g = OmegaConf.to_container(_paper_cfg(team, advs).grid, resolve=True)
     mutate(g)
     with pytest.raises(ValueError, match=message):
@@ -99,7 +82,7 @@ def test_grid_refuses_bad_declarations(tmp_path, mutate, message):
 
 
 def test_run_reuses_finished_cells_dedupes_and_reports_not_run(tmp_path):
-    team, advs = _files(tmp_path)
+    team, advs = tiny_checkpoints(tmp_path)
     cfg = _paper_cfg(team, advs)
     grid, first = _run(tmp_path, cfg)
     # victim 1 has no OWR adversary (the test's are for victim 0): explicit not-run cells, with the reason
@@ -142,7 +125,7 @@ def _first(text: str) -> float:
 
 
 def test_report_is_rendered_from_the_cells(tmp_path):
-    team, advs = _files(tmp_path)
+    team, advs = tiny_checkpoints(tmp_path)
     cfg = _paper_cfg(team, advs)
     grid, results = _run(tmp_path, cfg)
     out = tmp_path / "out"
@@ -183,7 +166,7 @@ def test_report_is_rendered_from_the_cells(tmp_path):
 
 
 def test_a_row_the_grid_lacks_is_an_error_unless_optional(tmp_path):
-    team, advs = _files(tmp_path)
+    team, advs = tiny_checkpoints(tmp_path)
     cfg = _paper_cfg(team, advs, "targets=[lw]", "sweep_targets=[lw]", "victims_all=[0]", "victim_targets=[lw]")
     grid, results = _run(tmp_path, cfg)
     table = {"title": "t", "rows": [{"label": "x", "cell": {"section": "djsma", "target": "owr"}}],
@@ -195,7 +178,7 @@ def test_a_row_the_grid_lacks_is_an_error_unless_optional(tmp_path):
 
 def test_ray_launcher_writes_the_same_cells_as_local(tmp_path):
     ray = pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]'")
-    team, advs = _files(tmp_path)
+    team, advs = tiny_checkpoints(tmp_path)
     cfg = _paper_cfg(team, advs, "victims_all=[0]")
     grid = _grid(cfg)
     local = run_grid(grid, cfg.team, tmp_path / "local", threads=1, progress=False)

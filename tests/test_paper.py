@@ -10,29 +10,12 @@ from pathlib import Path
 import pytest
 
 import torchrl_marl_attack as tma
-from torchrl_marl_attack.modules import AgentQNetwork, make_mixer
-from torchrl_marl_attack.pretrained import CheckpointMismatchError, make_adversary_network, save_adversary, save_team
+from torchrl_marl_attack.pretrained import CheckpointMismatchError
+
+from tiny_checkpoints import TINY as TINY_BASE, tiny_checkpoints
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["targets=[lw,owr,owr_obs]", "episodes.table1=3", "episodes.table2=2", "episodes.sweep=2",
-        "episodes.continuous=2", "thetas=[0.5]", "djsma_thetas=[0.3,0.9]", "max_iter=4", "epsilons=[0.3]",
-        "sweep_targets=[lw]", "compile=false", "gif=false", "threads=1", "victims_all=[0]"]
-
-
-def _files(tmp_path, map_name="3m"):
-    env = tma.make_env(map_name, num_envs=1)
-    state_dim = env.observation_spec["state"].shape[-1]
-    team = tmp_path / f"team_{map_name}.safetensors"
-    save_team(team, AgentQNetwork(env.layout.size, env.n_actions, env.n_agents),
-              make_mixer("qmix", env.n_agents, state_dim), map_name=map_name, mixer_kind="qmix", state_dim=state_dim)
-    advs = {}
-    for name, lam, state in (("ow", 0.0, state_dim), ("owr", 0.05, state_dim), ("ow_obs", 0.0, 0),
-                             ("owr_obs", 0.05, 0)):
-        advs[name] = tmp_path / f"{name}_{map_name}.safetensors"
-        net = make_adversary_network(env.layout.size, env.n_actions, [16], state_dim=state)
-        save_adversary(advs[name], net, map_name=map_name, victim=0, obs_dim=env.layout.size,
-                       n_actions=env.n_actions, num_cells=[16], lambda_=lam, team=str(team), state_dim=state)
-    return team, advs
+TINY = [*TINY_BASE, "victims_all=[0]"]
 
 
 def _paper(tmp_path, team, advs, *overrides, check=True):
@@ -45,7 +28,7 @@ def _paper(tmp_path, team, advs, *overrides, check=True):
 
 
 def test_paper_recipe_writes_the_report(tmp_path):
-    team, advs = _files(tmp_path)
+    team, advs = tiny_checkpoints(tmp_path)
     proc = _paper(tmp_path, team, advs)
     out = tmp_path / "paper"
     report = (out / "REPORT.md").read_text()
@@ -69,7 +52,7 @@ def test_paper_recipe_writes_the_report(tmp_path):
 def test_paper_refuses_bad_settings_before_any_battle(tmp_path, override, message):
     import re
 
-    team, advs = _files(tmp_path)
+    team, advs = tiny_checkpoints(tmp_path)
     proc = _paper(tmp_path, team, advs, override, check=False)
     assert proc.returncode != 0 and re.search(message, proc.stderr), proc.stderr[-2000:]
     assert not (tmp_path / "paper").exists()  # nothing written
@@ -78,8 +61,8 @@ def test_paper_refuses_bad_settings_before_any_battle(tmp_path, override, messag
 def test_paper_refuses_checkpoints_of_another_map(tmp_path):
     from torchrl_marl_attack.experiments import Grid, run_grid
 
-    team, _ = _files(tmp_path, "3m")
-    _, advs_8m = _files(tmp_path, "8m")
+    team, _ = tiny_checkpoints(tmp_path, "3m")
+    _, advs_8m = tiny_checkpoints(tmp_path, "8m")
     grid = Grid.from_dict({"adversaries": {"ow": {"policy": "ow", "checkpoint": str(advs_8m["ow"])}},
                            "sections": {"t": {"episodes": 2, "spec": {"threat": "direct", "target": "ow"}}}})
     with pytest.raises(CheckpointMismatchError, match="map"):

@@ -2,15 +2,7 @@
 
 :func:`run` reads the config's attack into an :class:`~torchrl_marl_attack.attacks.AttackSpec`
 (:func:`attack_spec`), runs :func:`~torchrl_marl_attack.experiments.evaluate_attack`, prints the
-summary and writes ``results.json``; ``recipes/evaluate.py`` is its Hydra front::
-
-    python recipes/evaluate.py                                   # the shipped 2s3z team, 1000 battles
-    python recipes/evaluate.py checkpoint=outputs/train_team/3m_seed0/best.safetensors episodes=500
-    python recipes/evaluate.py episodes=200 seed=3 device=cuda
-    python recipes/evaluate.py attack=direct target=owr victim=0 episodes=500
-    python recipes/evaluate.py attack=absent victim=0          # diagnostic: the team without agent 0
-    python recipes/evaluate.py attack=perturb target=lw crafter=djsma episodes=200
-    python recipes/evaluate.py attack=perturb target=lw crafter=jsma crafter_options.theta=0.9
+summary and writes ``results.json``; ``recipes/evaluate.py`` is its Hydra front.
 
 ``results.json`` (in ``output_dir``) holds ``win_rate``, ``mean_return``, their 95%
 confidence intervals, ``episodes`` and the run's settings; an attacked run

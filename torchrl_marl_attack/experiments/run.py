@@ -22,8 +22,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import torch
-
 from torchrl_marl_attack.attacks import make_crafter
 from torchrl_marl_attack.attacks.spec import AttackSpec
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
@@ -265,7 +263,6 @@ def _run_local(tasks: list[dict], progress: bool, _address=None):
     for k, task in enumerate(tasks, 1):
         t0 = time.perf_counter()
         summary = run_cell_task(task)
-        torch.set_num_threads(task["threads"])
         per_battle.setdefault(task["kind"], []).append((time.perf_counter() - t0) / task["episodes"])
         known = {kd: sum(v) / len(v) for kd, v in per_battle.items()}
         guess = max(known.values(), default=0.0)  # a kind not seen yet: as slow as the slowest so far

@@ -11,11 +11,7 @@ without importing a recipe::
 
 The adversary controls the victim's action directly (everyone else follows the frozen
 team policy) and learns by DQN, on the victim's observation, to minimise the team
-reward; OWR adds lambda * d_diff^2 (see :class:`torchrl_marl_attack.objectives.OWRLoss`)::
-
-    python recipes/train_adversary.py                        # OW against the shipped 2s3z team
-    python recipes/train_adversary.py lambda_=0.1            # OWR
-    python recipes/train_adversary.py team=outputs/train_team/2s3z_seed0/best.safetensors victim=1
+reward; OWR adds lambda * d_diff^2 (see :class:`torchrl_marl_attack.objectives.OWRLoss`).
 
 Outputs in ``output_dir``: ``last.pt`` (resume), ``best.safetensors`` (lowest team win
 rate, then reward, under direct control), ``final.safetensors``, ``evaluations.json``.

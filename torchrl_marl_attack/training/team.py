@@ -13,11 +13,7 @@ One run, top to bottom: a vectorised env, TorchRL's ``Collector`` with an
 epsilon-greedy masked policy, whole episodes cut out of the stream into a
 ``TensorDictReplayBuffer``, the recurrent-correct QMIX loss, RMSprop with gradient
 clipping and a hard target update, greedy evaluation every ``eval.interval`` steps,
-a CSV (or TensorBoard / W&B) log, atomic checkpoints and resume after a kill::
-
-    python recipes/train_team.py                       # 2s3z, the config's defaults
-    python recipes/train_team.py map=3m total_steps=300000 eval.interval=20000
-    python recipes/train_team.py mixer.kind=vdn network.recurrent=false
+a CSV (or TensorBoard / W&B) log, atomic checkpoints and resume after a kill.
 
 Outputs in ``output_dir``: ``last.pt`` (resume state), ``best.safetensors`` and
 ``final.safetensors`` (team checkpoints, see :mod:`torchrl_marl_attack.pretrained`),
