@@ -48,6 +48,8 @@ def test_paper_recipe_writes_the_report(tmp_path):
     ("targets=[lw,worst]", r"unknown target policy 'worst'"),
     ("victim=3", r"victim 3 is outside the team of 3 agents"),
     ("+grid.cels=1", r"unknown grid key\(s\) \['cels'\]"),
+    ("sections=[table1,nope]", r"sections \['nope'\] are not in the grid"),
+    ("launcher=slurm", r"unknown launcher 'slurm'; choose one of \['local', 'ray'\]"),
 ])
 def test_paper_refuses_bad_settings_before_any_battle(tmp_path, override, message):
     import re
