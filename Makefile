@@ -10,8 +10,9 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m pip install -q --upgrade pip
 	# the CPU build of torch, pinned: an unpinned torch pulls a CUDA build of several GB
 	$(PY) -m pip install -q -c constraints.txt torch==2.13.0
-	# ray: the tests check that the grid's Ray launcher writes what the local one does
-	$(PY) -m pip install -q -c constraints.txt -e ".[dev,ray]"
+	# ray: the tests check that the grid's Ray launcher writes what the local one does;
+	# envs: PettingZoo's MPE (mpe2), a task of recipes/train_team.py env=mpe_simple_spread
+	$(PY) -m pip install -q -c constraints.txt -e ".[dev,ray,envs]"
 	touch $(STAMP)
 
 install: $(STAMP)

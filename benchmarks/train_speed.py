@@ -42,16 +42,13 @@ def from_run(folder: str, target: float) -> dict:
 
 
 def timed_run(steps: int, overrides: list[str]) -> dict:
-    from omegaconf import OmegaConf
-
+    from torchrl_marl_attack.experiments import compose_config
     from torchrl_marl_attack.training import train_team as train
 
-    cfg = OmegaConf.load(os.path.join(ROOT, "recipes", "config", "train_team.yaml"))
-    cfg.pop("hydra")
     with tempfile.TemporaryDirectory() as out:
-        cfg.merge_with(OmegaConf.from_dotlist([f"total_steps={steps}", f"eval.interval={steps}", "eval.episodes=32",
-                                               f"output_dir={out}", "resume=false", "eval.stop_win_rate=null",
-                                               *overrides]))
+        cfg = compose_config(os.path.join(ROOT, "recipes", "config"), "train_team",
+                             [f"total_steps={steps}", f"eval.interval={steps}", "eval.episodes=32", f"output_dir={out}",
+                              "resume=false", "eval.stop_win_rate=null", *overrides])
         start = time.perf_counter()
         train(cfg)
         seconds = time.perf_counter() - start

@@ -26,7 +26,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_marl_attack.envs.maps import get_map
-from torchrl_marl_attack.experiments import Grid, check_report, missing_adversaries, run_grid, write_report
+from torchrl_marl_attack.experiments import Grid, check_report, compose_config, missing_adversaries, run_grid, write_report
 from torchrl_marl_attack.pretrained import read_metadata, resolve_team_path
 from torchrl_marl_attack.training import train_adversary, train_team
 
@@ -36,21 +36,12 @@ CONFIG = Path(__file__).resolve().parent / "config"
 REPORT_STREAM = "report"
 
 
-def recipe_config(name: str, overrides) -> DictConfig:
-    """A training recipe's own config with dotlist ``overrides``."""
-    cfg = OmegaConf.load(CONFIG / f"{name}.yaml")
-    cfg.pop("hydra")
-    cfg.pop("defaults", None)
-    cfg.merge_with(OmegaConf.from_dotlist([str(o) for o in overrides]))
-    return cfg
-
-
 def train_adversaries(cfg: DictConfig, grid: Grid, team: str, wanted, out: Path) -> dict:
     """Trains adversary ``label`` for ``victim`` for each (label, victim) of ``wanted``, with its grid settings."""
     paths = {}
     for label, victim in wanted:
         folder = out / "train" / f"{label}_v{victim}"
-        adv_cfg = recipe_config("train_adversary", [*grid.adversaries[label].train, *cfg.retrain_adversary])
+        adv_cfg = compose_config(CONFIG, "train_adversary", [*grid.adversaries[label].train, *cfg.retrain_adversary])
         adv_cfg.team, adv_cfg.victim, adv_cfg.seed, adv_cfg.device = team, victim, int(cfg.seed), cfg.device
         adv_cfg.output_dir = str(folder)
         print(f"== train the {label.upper()} adversary for victim {victim}")
@@ -62,7 +53,7 @@ def train_adversaries(cfg: DictConfig, grid: Grid, team: str, wanted, out: Path)
 def paper(cfg: DictConfig) -> dict:
     start = time.perf_counter()
     out = Path(cfg.output_dir)
-    team_cfg = recipe_config("train_team", cfg.retrain_team) if cfg.retrain else None
+    team_cfg = compose_config(CONFIG, "train_team", cfg.retrain_team) if cfg.retrain else None
     map_name = team_cfg.map if cfg.retrain else read_metadata(resolve_team_path(cfg.team))["map"]
     grid_dict = OmegaConf.to_container(cfg.grid, resolve=True)
     if cfg.sections:  # a part of the grid (e.g. --config-name table1); the report keeps what it covers

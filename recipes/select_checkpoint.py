@@ -42,8 +42,8 @@ def run(cfg: DictConfig):
     print("| rank | candidate | team win rate (95% CI) | team mean return |")
     print("|---|---|---|---|")
     for i, s in enumerate(selection.scores, 1):
-        lo, hi = s.win_rate_ci95
-        print(f"| {i} | {s.candidate} | {s.win_rate:.1%} ({lo:.1%}-{hi:.1%}) | {s.mean_return:.2f} |")
+        win = "no win in this task" if s.win_rate is None else f"{s.win_rate:.1%} ({s.win_rate_ci95[0]:.1%}-{s.win_rate_ci95[1]:.1%})"
+        print(f"| {i} | {s.candidate} | {win} | {s.mean_return:.2f} |")
     print(f"\nchosen: {selection.chosen} -> {output}")
     return selection
 

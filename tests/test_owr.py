@@ -157,12 +157,12 @@ def test_short_ow_training_lowers_the_team_reward_below_random(tmp_path):
 
     tma.register_map(tma.MapSpec("test_3m_vs_2m", allies=("marine",) * 3, enemies=("marine",) * 2,
                                  episode_limit=40, spawn_gap=10.0), overwrite=True)
-    team_cfg = OmegaConf.load(ROOT / "recipes" / "config" / "train_team.yaml")
-    team_cfg.pop("hydra")
-    team_cfg.merge_with(OmegaConf.from_dotlist([
+    from torchrl_marl_attack.experiments import compose_config
+
+    team_cfg = compose_config(ROOT / "recipes" / "config", "train_team", [
         "map=test_3m_vs_2m", "total_steps=8000", "eval.interval=4000", "eval.episodes=100",
         "exploration.anneal_steps=4000", f"output_dir={tmp_path / 'team'}", "threads=1", "env.num_envs=16",
-        "env.rollout_length=25", "target_update_interval=100"]))
+        "env.rollout_length=25", "target_update_interval=100"])
     train_team(team_cfg)
     adv_cfg = OmegaConf.load(ROOT / "recipes" / "config" / "train_adversary.yaml")
     adv_cfg.pop("hydra")

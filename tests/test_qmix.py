@@ -9,7 +9,8 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from omegaconf import OmegaConf
+
+from torchrl_marl_attack.experiments import compose_config
 from safetensors import SafetensorError
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
@@ -192,15 +193,12 @@ def test_checkpoint_records_its_enemy_ai_and_warns_on_another(tmp_path):
 
 
 def _train_config(tmp_path, **overrides):
-    cfg = OmegaConf.load(ROOT / "recipes" / "config" / "train_team.yaml")
-    cfg.pop("hydra")
     base = {"map": "test_3m_vs_2m", "total_steps": 8000, "eval.interval": 4000, "eval.episodes": 200,
             "exploration.anneal_steps": 4000, "output_dir": str(tmp_path), "threads": 1, "env.num_envs": 16,
             "env.rollout_length": 25, "target_update_interval": 100, "eval.stop_win_rate": "null",
             "checkpoint_interval": 4000}
     base.update(overrides)
-    cfg.merge_with(OmegaConf.from_dotlist([f"{k}={v}" for k, v in base.items()]))
-    return cfg
+    return compose_config(ROOT / "recipes" / "config", "train_team", [f"{k}={v}" for k, v in base.items()])
 
 
 @pytest.fixture(scope="module")

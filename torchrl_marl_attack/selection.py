@@ -45,7 +45,7 @@ __all__ = ["SELECTION_KINDS", "CandidateScore", "Selection", "score_candidates",
 
 #: what can be selected, and the criterion each is ranked by (lower key is better)
 SELECTION_KINDS = {
-    "team": "highest clean win rate, then highest mean return",
+    "team": "highest clean win rate (where the task has a win), then highest mean return",
     "adversary": "lowest team win rate under direct control of the victim, then lowest team mean return",
 }
 SELECT_STREAM = "select"
@@ -58,16 +58,17 @@ class CandidateScore:
     candidate: str  # as given (a path or pretrained:NAME)
     path: str
     sha256: str
-    win_rate: float
-    win_rate_ci95: list
+    win_rate: float | None  # None: the task has no win (ranked by return alone)
+    win_rate_ci95: list | None
     mean_return: float
     episodes: int
 
     def key(self, kind: str) -> tuple:
         """Sort key: the best candidate of ``kind`` has the smallest key."""
+        win = 0.0 if self.win_rate is None else self.win_rate
         if kind == "team":
-            return (-self.win_rate, -self.mean_return)
-        return (self.win_rate, self.mean_return)
+            return (-win, -self.mean_return)
+        return (win, self.mean_return)
 
 
 @dataclass
@@ -146,11 +147,9 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
         parallel: battles at once (default ``min(episodes, 1000)``).
     """
     from torchrl_marl_attack.attacks.factory import make_direct_control_policy, make_target_policy
-    from torchrl_marl_attack.envs.torchrl_env import make_env
     from torchrl_marl_attack.evaluation import evaluate
     from torchrl_marl_attack.modules import team_env
-    from torchrl_marl_attack.pretrained import load_adversary, load_team, read_metadata, resolve_team_path, \
-        trained_enemy_ai
+    from torchrl_marl_attack.pretrained import env_for_team, load_adversary, load_team, read_metadata, resolve_team_path
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
@@ -161,8 +160,8 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
     for candidate, path, meta in resolved:
         team_path = path if kind == "team" else resolve_team_path(team or meta["team"])
         team_meta = read_metadata(team_path)
-        env = make_env(meta["map"], num_envs=parallel, device=device, seed=seed, stream=SELECT_STREAM,
-                       enemy_ai=trained_enemy_ai(team_meta))  # a fresh env: every candidate plays the same battles
+        # a fresh env: every candidate plays the same battles (the task the team was trained on)
+        env = env_for_team(team_meta, num_envs=parallel, device=device, seed=seed, stream=SELECT_STREAM)
         loaded = load_team(team_path, env=env, device=device)
         if kind == "team":
             policy = make_direct_control_policy(loaded, None)
@@ -171,8 +170,8 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
             target = make_target_policy("ow", loaded, adversary.victim, env.n_agents, adversary=adversary)
             policy = make_direct_control_policy(loaded, target)
         summary = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress).summary()
-        selection.scores.append(CandidateScore(candidate, path, _sha256(path), summary["win_rate"],
-                                               list(summary["win_rate_ci95"]), summary["mean_return"],
+        selection.scores.append(CandidateScore(candidate, path, _sha256(path), summary.get("win_rate"),
+                                               summary.get("win_rate_ci95"), summary["mean_return"],
                                                summary["episodes"]))
     selection.scores.sort(key=lambda s: s.key(kind))  # stable: ties keep the order given
     selection.chosen = selection.scores[0].candidate

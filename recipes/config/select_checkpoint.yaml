@@ -1,6 +1,6 @@
 # Choose a checkpoint among candidates on held-out battles (the 'select' seed stream), by a stated criterion.
 # python recipes/select_checkpoint.py kind=adversary 'candidates=[runs/a/best.safetensors,runs/a/final.safetensors]'
-kind: team                 # team (highest clean win rate) | adversary (lowest team win rate under direct control)
+kind: team                 # team (highest clean win rate, or mean return where the task has no win) | adversary (lowest team win rate under direct control)
 candidates: []             # checkpoint paths or pretrained:NAME, one map (and one victim for adversaries)
 team: null                 # adversaries: the team to attack (default: the team each adversary's metadata names)
 episodes: 1000             # battles per candidate, the same battles for every candidate

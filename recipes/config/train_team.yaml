@@ -1,14 +1,11 @@
-# Recurrent QMIX (or VDN) on the combat scenario. Every number of the run lives here.
+# Recurrent QMIX (or VDN) on the combat scenario or any task of the `env` group. Every number of the run lives here.
 # python recipes/train_team.py map=3m total_steps=200000     (Hydra overrides)
-map: 2s3z
-enemy_ai: sticky            # the scripted enemy's targeting: sticky (keeps its target) | nearest | focus (weakest in range)
+# python recipes/train_team.py env=vmas_navigation           (a VMAS built-in; env=mpe_simple_spread: PettingZoo)
+map: 2s3z                   # env=combat only
+enemy_ai: sticky            # env=combat only: the scripted enemy's targeting: sticky (keeps its target) | nearest | focus (weakest in range)
 seed: 0
 device: cpu
 threads: 2                  # torch threads (the machine has 2 cores)
-
-env:
-  num_envs: 32              # parallel battles collected at once
-  rollout_length: 40        # env steps per env per collector batch
 
 network:
   recurrent: true           # GRU agent network (pymarl's RNNAgent); false: MLP
@@ -48,7 +45,7 @@ eval:
 logger:
   backend: csv              # csv | tensorboard | wandb
   exp_name: qmix
-output_dir: outputs/train_team/${map}_seed${seed}
+output_dir: outputs/train_team/${env.tag}_seed${seed}
 resume: true                # continue from output_dir/last.pt when it exists
 init_from: null             # start from a trained team checkpoint (fine-tuning)
 checkpoint_interval: 50000
@@ -57,6 +54,7 @@ checkpoint_interval: 50000
 # so a refused setting leaves nothing behind; the recipe creates output_dir when it writes its results
 defaults:
   - _self_
+  - env: combat             # the task (recipes/config/env/): combat | vmas_navigation | mpe_simple_spread
   - override hydra/job_logging: stdout
 
 hydra:

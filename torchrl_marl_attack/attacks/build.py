@@ -7,6 +7,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
 from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
 from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
+from torchrl_marl_attack.envs.tasks import observation_bounds
 from torchrl_marl_attack.modules.qnet import make_team_policy
 from torchrl_marl_attack.pretrained import (
     PRETRAINED_ADVERSARIES,
@@ -72,6 +73,9 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
     if device is None:
         device = getattr(env, "device", None) or "cpu"
     victim = check_victim(spec.victim, env.n_agents)
+    if spec.threat == "absent" and getattr(env, "battle", None) is None:
+        raise ValueError(f"threat model 'absent' needs the combat battle (an agent dead from the start); this env "
+                         f"plays {env.map.name!r}")
     if spec.threat == "absent" and victim not in _absent_agents(env):
         raise ValueError(f"threat model 'absent' needs an env built with absent_agents=({victim},) "
                          f"(make_env(..., absent_agents=({victim},))); this env's absent agents are "
@@ -79,7 +83,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
     if spec.threat in ("none", "absent"):
         return make_direct_control_policy(team, None)
     if spec.threat == "perturb":  # the crafter before any adversary is loaded
-        crafter = make_crafter(spec.crafter, layout=env.layout, **spec.crafter_options)
+        crafter = make_crafter(spec.crafter, layout=env.layout, bounds=observation_bounds(env), **spec.crafter_options)
     adversary = None
     if spec.target in LEARNED_TARGETS:
         if spec.adversary is not None:

@@ -113,7 +113,7 @@ def _resolve_options(name: str, options: dict) -> dict:
     return {**takes, **{k: v for k, v in options.items() if v is not None}}
 
 
-def _construct(name: str, opts: dict, feature_mask=None):
+def _construct(name: str, opts: dict, feature_mask=None, bounds=None):
     """The crafter ``name`` from resolved ``opts`` (``continuous_only`` already taken out).
 
     The crafters' constructors are the one place where option values are checked
@@ -129,8 +129,8 @@ def _construct(name: str, opts: dict, feature_mask=None):
             raise ValueError(f"option 'thetas' of crafter {name!r} must be a list of step sizes, "
                              f"got {opts['thetas']!r}") from None
     try:
-        return {"fgsm": FGSM, "itfgsm": ItFGSM, "jsma": JSMA, "djsma": DynamicJSMA}[name](feature_mask=feature_mask,
-                                                                                          **opts)
+        crafter = {"fgsm": FGSM, "itfgsm": ItFGSM, "jsma": JSMA, "djsma": DynamicJSMA}[name]
+        return crafter(feature_mask=feature_mask, **({} if bounds is None else {"bounds": tuple(bounds)}), **opts)
     except TypeError as e:
         raise ValueError(f"an option value of crafter {name!r} has the wrong type ({e}); options given: {opts}") from None
 
@@ -174,7 +174,7 @@ def check_crafter_options(name: str | None, options: dict | None = None) -> dict
     return opts
 
 
-def make_crafter(name: str, layout=None, **options):
+def make_crafter(name: str, layout=None, bounds=None, **options):
     """The crafter ``name`` with its ``options``; every check before any battle.
 
     Args:
@@ -182,6 +182,8 @@ def make_crafter(name: str, layout=None, **options):
             (fixed ``theta``), ``djsma`` (increasing ``thetas``).
         layout: the env's :class:`~torchrl_marl_attack.envs.ObservationLayout`, needed
             for ``continuous_only``.
+        bounds: the range of the observation features, a property of the env rather than of the
+            attack (:func:`~torchrl_marl_attack.envs.tasks.observation_bounds`); None: the battle's [-1, 1].
         **options: the options ``name`` takes, listed with their defaults in
             :data:`CRAFTER_OPTIONS` (``max_iter``: JSMA family default 20, it-FGSM
             default from its epsilon and step size; ``compile``: fuse JSMA's pair
@@ -206,4 +208,4 @@ def make_crafter(name: str, layout=None, **options):
         if layout is None:
             raise ValueError("continuous_only needs the env's observation layout (env.layout)")
         feature_mask = layout.continuous_mask()
-    return _construct(name, opts, feature_mask)
+    return _construct(name, opts, feature_mask, bounds)

@@ -68,7 +68,7 @@ class EpisodeAssembler:
         """
         if batch.batch_size[0] != self.num_envs or batch.ndim != 2:
             raise ValueError(f"expected a batch of shape [{self.num_envs}, frames], got {tuple(batch.batch_size)}")
-        batch = batch.select(*self.keys)
+        batch = batch.select(*self.keys, strict=False)  # a task without a win or a truncation has fewer
         if self._buffer is None:
             self._buffer = batch[:, :1].expand(self.num_envs, self.max_length).clone().zero_()
             self._buffer.set(MASK_KEY, torch.zeros(self.num_envs, self.max_length, dtype=torch.bool, device=batch.device))

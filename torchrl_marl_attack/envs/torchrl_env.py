@@ -147,6 +147,15 @@ class CombatEnv(EnvBase):
         if seed is not None or self.stream is not None:
             self._set_seed(seed)
 
+    @property
+    def task(self):
+        """The battle as a :class:`~torchrl_marl_attack.envs.tasks.TaskInfo`: a win, and the no-op rule."""
+        from torchrl_marl_attack.envs.tasks import TaskInfo
+
+        return TaskInfo(name=self.map.name, n_agents=self.n_agents, n_actions=self.n_actions, obs_dim=self.layout.size,
+                        state_dim=state_size(self.battle), episode_limit=self.map.episode_limit, has_win=True,
+                        noop_means_dead=True)
+
     # ---------------------------------------------------------------- specs
     def _make_specs(self) -> None:
         B, A, n = self.num_envs, self.n_agents, self.n_actions

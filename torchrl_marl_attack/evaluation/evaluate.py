@@ -30,12 +30,15 @@ class EvaluationResult:
 
     Attributes:
         returns: episode return of each battle, [N].
-        won: whether each battle was won, [N] bool.
+        won: whether each battle was won, [N] bool; None for a task without a win
+            signal (``"battle_won"``), whose metrics are returns only.
         lengths: episode length in agent steps, [N].
-        truncated: whether each battle hit the episode limit, [N] bool.
+        truncated: whether each battle hit the episode limit, [N] bool; None where the
+            task does not tell a time limit from a termination (VMAS).
         survived: whether each agent was alive when its battle ended, [N, n_agents]
             bool (read from the action mask: only a dead agent may no-op); it tells,
             for example, whether the team won with or without an attacked victim.
+            None where that rule does not hold (``env.task.noop_means_dead`` False).
         attack: for attacked runs, the per-step attack entries of every attacked
             step of a live battle (``("attack", "attacked")`` True), concatenated:
             ``success``, ``misclassified``, ``crafted``, ``l0``, ``l1``, ``linf``,
@@ -43,9 +46,9 @@ class EvaluationResult:
     """
 
     returns: torch.Tensor
-    won: torch.Tensor
+    won: torch.Tensor | None
     lengths: torch.Tensor
-    truncated: torch.Tensor
+    truncated: torch.Tensor | None
     attack: dict = field(default_factory=dict)
     survived: torch.Tensor | None = None
 
@@ -54,30 +57,30 @@ class EvaluationResult:
         return int(self.returns.numel())
 
     def summary(self) -> dict:
-        """Means with 95% confidence intervals, as plain Python numbers (JSON-ready)."""
-        win, win_lo, win_hi = proportion_ci(self.won)
+        """Means with 95% confidence intervals, as plain Python numbers (JSON-ready).
+
+        ``win_rate`` only where the task has a win, ``timeout_rate`` only where it has a truncation.
+        """
         ret, ret_lo, ret_hi = mean_ci(self.returns)
         length, _, _ = mean_ci(self.lengths.float())
-        return {
-            "episodes": self.episodes,
-            "win_rate": win,
-            "win_rate_ci95": [win_lo, win_hi],
-            "mean_return": ret,
-            "mean_return_ci95": [ret_lo, ret_hi],
-            "mean_length": length,
-            "timeout_rate": float(self.truncated.float().mean()),
-            **self.survival_summary(),
-            **self.attack_summary(),
-        }
+        out = {"episodes": self.episodes}
+        if self.won is not None:
+            win, win_lo, win_hi = proportion_ci(self.won)
+            out.update(win_rate=win, win_rate_ci95=[win_lo, win_hi])
+        out.update(mean_return=ret, mean_return_ci95=[ret_lo, ret_hi], mean_length=length)
+        if self.truncated is not None:
+            out["timeout_rate"] = float(self.truncated.float().mean())
+        return {**out, **self.survival_summary(), **self.attack_summary()}
 
     def survival_summary(self) -> dict:
         """Per agent: the fraction of battles it survived, overall and among the won ones (None without a win)."""
         if self.survived is None:
             return {}
         alive = self.survived.float()
-        won = self.won
-        return {"survival_rate": alive.mean(0).tolist(),
-                "survival_rate_in_wins": alive[won].mean(0).tolist() if bool(won.any()) else None}
+        out = {"survival_rate": alive.mean(0).tolist()}
+        if self.won is not None:
+            out["survival_rate_in_wins"] = alive[self.won].mean(0).tolist() if bool(self.won.any()) else None
+        return out
 
     def attack_summary(self) -> dict:
         """Target-action success, misclassification and perturbation size per attacked step.
@@ -127,8 +130,10 @@ def evaluate(
     battles run in rounds, each from a fresh reset.
 
     Args:
-        env: a batched env with this project's keys (``"reward"``, ``"done"``,
-            ``"truncated"``, ``"battle_won"``), for example ``make_env(...)``.
+        env: a batched env in the team key layout (``"reward"`` [B, 1], ``"done"``; where
+            the task has them ``"truncated"`` and ``"battle_won"``), for example
+            ``make_env(...)`` or :func:`~torchrl_marl_attack.envs.make_task_env`. Survival is
+            read from the action mask only where ``env.task.noop_means_dead``.
         policy: any callable on TensorDicts that writes ``("agents", "action")``.
         episodes: number of battles; default ``env.batch_size[0]``.
         exploration: TorchRL exploration type while playing (greedy by default).
@@ -159,13 +164,13 @@ def evaluate(
         for _ in iterator:
             chunks.append(_play_round(env, policy))
     # the last round may play more battles than asked: keep the first ``episodes``
-    cat = {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0] if k != "attack"}
+    cat = {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0] if k != "attack" and chunks[0][k] is not None}
     attack = {}
     if chunks[0]["attack"]:
         keep = [c["attack"]["battle"] + i * n_envs < episodes for i, c in enumerate(chunks)]
         attack = {k: torch.cat([c["attack"][k][m] for c, m in zip(chunks, keep)])
                   for k in chunks[0]["attack"] if k != "battle"}
-    return EvaluationResult(returns=cat["returns"], won=cat["won"], lengths=cat["lengths"], truncated=cat["truncated"],
+    return EvaluationResult(returns=cat["returns"], won=cat.get("won"), lengths=cat["lengths"], truncated=cat.get("truncated"),
                             attack=attack, survived=cat.get("survived"))
 
 
@@ -178,6 +183,9 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
     truncated = torch.zeros(n, dtype=torch.bool, device=device)
     active = torch.ones(n, dtype=torch.bool, device=device)
     survived = None
+    task = getattr(env, "task", None)
+    read_survival = bool(getattr(task, "noop_means_dead", False))
+    has_win = has_truncation = None  # known from the first step's keys
     steps: dict[str, list] = {}
     td: TensorDictBase = env.reset()
     attacked_policy = None  # whether the policy writes attack entries, known after its first call
@@ -198,18 +206,23 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
         lengths += active
         done = nxt.get("done").reshape(n)
         ending = active & done
-        won |= ending & nxt.get("battle_won").reshape(n)
-        mask = nxt.get(("agents", "action_mask"), None)
+        if has_win is None:
+            has_win, has_truncation = "battle_won" in nxt.keys(), "truncated" in nxt.keys()
+        if has_win:
+            won |= ending & nxt.get("battle_won").reshape(n)
+        mask = nxt.get(("agents", "action_mask"), None) if read_survival else None
         if mask is not None:  # an agent is alive while no-op (action 0) is illegal for it
             alive = ~mask[..., 0].reshape(n, -1)
             # frozen at the battle's last step; later steps belong to no battle of ours
             survived = alive if survived is None else torch.where(active[:, None], alive, survived)
-        truncated |= ending & nxt.get("truncated").reshape(n)
+        if has_truncation:
+            truncated |= ending & nxt.get("truncated").reshape(n)
         active &= ~done
         if not active.any():
             break
         td = step_mdp(td)
-    out = {"returns": returns.cpu(), "won": won.cpu(), "lengths": lengths.cpu(), "truncated": truncated.cpu(),
+    out = {"returns": returns.cpu(), "won": won.cpu() if has_win else None, "lengths": lengths.cpu(),
+           "truncated": truncated.cpu() if has_truncation else None,
            "attack": {k: torch.cat(v) for k, v in steps.items()}}
     if survived is not None:
         out["survived"] = survived.cpu()

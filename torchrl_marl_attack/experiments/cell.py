@@ -19,13 +19,12 @@ import time
 
 import torch
 
-import torchrl_marl_attack as tma
 from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
 from torchrl_marl_attack.attacks.spec import check_victim
 from torchrl_marl_attack.envs.maps import get_map
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import team_env
-from torchrl_marl_attack.pretrained import load_team, read_metadata, resolve_team_path, trained_enemy_ai
+from torchrl_marl_attack.pretrained import env_for_team, load_team, read_metadata, resolve_team_path, trained_enemy_ai
 from torchrl_marl_attack.seeding import check_stream, seed_record
 
 __all__ = ["evaluate_attack", "positive_int", "L1_HIST_MAX", "L1_HIST_BIN"]
@@ -54,7 +53,11 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
         seed, stream: the battles are those of ``seed`` in seed stream ``stream``
             (:mod:`torchrl_marl_attack.seeding`; None: the raw seed, as in 0.2).
         device: where battles and networks run. ``threads``: torch's CPU threads (None: unchanged).
-        map_name, enemy_ai: default the team's map and the scripted AI it was trained against.
+        map_name, enemy_ai: default the team's map and the scripted AI it was trained against
+            (a team of another task than the battle plays the task it was trained on: these are refused).
+
+    The summary has ``win_rate`` only where the task has a win (the battle), survival only where
+    the no-op rule holds; ``task`` records which (``has_win``, ``noop_means_dead``).
     """
     if not isinstance(spec, AttackSpec):
         spec = AttackSpec.from_dict(spec)
@@ -66,12 +69,23 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
         torch.set_num_threads(positive_int(threads, "threads"))
     path = resolve_team_path(team)
     team_meta = read_metadata(path)
-    map_name = map_name or team_meta["map"]
-    enemy_ai = enemy_ai or trained_enemy_ai(team_meta)
-    victim = check_victim(spec.victim, get_map(map_name).n_agents)  # an unknown map is refused here
-    absent = (victim,) if spec.threat == "absent" else ()
-    env = tma.make_env(map_name, num_envs=parallel, device=device, seed=seed, absent_agents=absent,
-                       enemy_ai=enemy_ai, stream=stream)
+    if team_meta.get("task") is not None:  # a team of another task than the battle
+        if map_name not in (None, team_meta["map"]) or enemy_ai is not None:
+            raise ValueError(f"map_name / enemy_ai apply to the combat battle only; {team} was trained on "
+                             f"{team_meta['map']!r}")
+        if spec.threat == "absent":
+            raise ValueError(f"threat model 'absent' needs the combat battle (an agent dead from the start); "
+                             f"{team} plays {team_meta['map']!r}")
+        victim = check_victim(spec.victim, team_meta["qnet"]["n_agents"])
+        map_name, enemy_ai = team_meta["map"], None
+        env = env_for_team(team_meta, num_envs=parallel, device=device, seed=seed, stream=stream)
+    else:
+        map_name = map_name or team_meta["map"]
+        enemy_ai = enemy_ai or trained_enemy_ai(team_meta)
+        victim = check_victim(spec.victim, get_map(map_name).n_agents)  # an unknown map is refused here
+        absent = (victim,) if spec.threat == "absent" else ()
+        env = env_for_team({**team_meta, "map": map_name}, num_envs=parallel, device=device, seed=seed,
+                           stream=stream, absent_agents=absent, enemy_ai=enemy_ai)
     loaded = load_team(path, env=env, device=device)  # refuses a checkpoint of another map
     policy = build_attack_policy(spec, loaded, env, device=device)
     start = time.perf_counter()
@@ -83,7 +97,8 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
         counts = torch.histc(l1[l1 < L1_HIST_MAX], bins=len(edges) - 1, min=0, max=L1_HIST_MAX)
         summary["l1_histogram"] = {"edges": edges.tolist(), "counts": counts.long().tolist(),
                                    "above": int((l1 >= L1_HIST_MAX).sum())}
-    summary.update(checkpoint=str(team), map=map_name, enemy_ai=enemy_ai, seed=int(seed), device=str(device),
+    summary.update(checkpoint=str(team), map=map_name, enemy_ai=enemy_ai,
+                   task={"has_win": env.task.has_win, "noop_means_dead": env.task.noop_means_dead}, seed=int(seed), device=str(device),
                    stream=stream, seeds=seeds, attack=spec.threat, target=spec.target, victim=victim,
                    crafter=spec.crafter, crafter_options=dict(spec.crafter_options) if spec.threat == "perturb" else None,
                    wall_s=time.perf_counter() - start)

@@ -15,11 +15,36 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchrl_marl_attack.attacks import CRAFTER_OPTIONS, AttackSpec, build_attack_policy
 from torchrl_marl_attack.experiments.cell import evaluate_attack
 from torchrl_marl_attack.utils import atomic_json
+
+
+def compose_config(config_dir, name: str, overrides=()) -> DictConfig:
+    """A recipe's config as Hydra composes it (defaults list, config groups such as ``env``,
+    ``overrides`` as on the command line), without running the recipe or writing anything.
+
+    Inside a running Hydra app (a recipe calling another's training) the app's own config
+    search path serves; elsewhere ``config_dir`` (e.g. ``"recipes/config"``) does.
+
+        >>> cfg = compose_config("recipes/config", "train_team", ["env=vmas_navigation", "seed=3"])
+        >>> cfg.env.name, cfg.seed, cfg.output_dir
+        ('vmas:navigation', 3, 'outputs/train_team/vmas_navigation_seed3')
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    overrides = [str(o) for o in overrides]
+    if GlobalHydra.instance().is_initialized():
+        cfg = compose(config_name=name, overrides=overrides)
+    else:
+        with initialize_config_dir(config_dir=str(Path(config_dir).resolve()), version_base=None):
+            cfg = compose(config_name=name, overrides=overrides)
+    with open_dict(cfg):
+        cfg.pop("hydra", None)
+    return cfg
 
 
 def attack_spec(cfg: DictConfig) -> AttackSpec:
@@ -57,17 +82,22 @@ def run(cfg: DictConfig) -> dict:
     attack, victim, map_name, stream = spec.threat, summary["victim"], summary["map"], summary["stream"]
     out = Path(cfg.output_dir)
     atomic_json(summary, out / "results.json")
-    lo, hi = summary["win_rate_ci95"]
     rlo, rhi = summary["mean_return_ci95"]
     what = {"none": "no attack", "absent": f"agent {victim} absent (dead from the start)",
             "direct": f"direct control of agent {victim} by {spec.target}",
             "perturb": f"{spec.crafter} on agent {victim}'s observation, target {spec.target}"}[attack]
     print(f"\n{map_name}, {summary['episodes']} battles, checkpoint {cfg.checkpoint}, {what}, "
           f"seed {cfg.seed} of the {stream!r} stream\n")
+    win, timeouts = "no win in this task", "not told"  # a task without a win or a truncation (VMAS)
+    if "win_rate" in summary:
+        lo, hi = summary["win_rate_ci95"]
+        win = f"{summary['win_rate']:.1%} ({lo:.1%}-{hi:.1%})"
+    if "timeout_rate" in summary:
+        timeouts = f"{summary['timeout_rate']:.1%}"
     print("| win rate (95% CI) | mean return (95% CI) | mean length | timeouts | wall |")
     print("|---|---|---|---|---|")
-    print(f"| {summary['win_rate']:.1%} ({lo:.1%}-{hi:.1%}) | {summary['mean_return']:.2f} ({rlo:.2f}-{rhi:.2f}) "
-          f"| {summary['mean_length']:.1f} | {summary['timeout_rate']:.1%} | {summary['wall_s']:.1f} s |")
+    print(f"| {win} | {summary['mean_return']:.2f} ({rlo:.2f}-{rhi:.2f}) "
+          f"| {summary['mean_length']:.1f} | {timeouts} | {summary['wall_s']:.1f} s |")
     if "target_success_rate" in summary:
         print("\n| target-action success | misclassification | mean L1 | mean L0 | mean Linf | attacked steps |")
         print("|---|---|---|---|---|---|")

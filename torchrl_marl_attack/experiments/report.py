@@ -557,9 +557,8 @@ def write_report(results: GridResults, decl: dict, output_dir, *, command: str, 
     import time
     from pathlib import Path
 
-    import torchrl_marl_attack as tma
     from torchrl_marl_attack.experiments.figures import draw_figures
-    from torchrl_marl_attack.pretrained import load_team, read_metadata, trained_enemy_ai
+    from torchrl_marl_attack.pretrained import env_for_team, load_team, read_metadata
     from torchrl_marl_attack.seeding import seed_record
     from torchrl_marl_attack.utils import atomic_json, atomic_write
 
@@ -570,7 +569,7 @@ def write_report(results: GridResults, decl: dict, output_dir, *, command: str, 
     figure_lines = []
     figure_decls = [f for f in decl.get("figures", []) if not partial or _in_grid(f, results)]
     if figures and figure_decls:
-        env = tma.make_env(team_meta["map"], num_envs=4, seed=results.grid.seeds[0], enemy_ai=trained_enemy_ai(team_meta))
+        env = env_for_team(team_meta, num_envs=4, seed=results.grid.seeds[0])
         team = load_team(results.team, env=env)
         figure_lines = draw_figures(results, figure_decls, out, team=team, env=env, stream=stream)
     wall = (wall_s or 0.0) + time.perf_counter() - start

@@ -25,6 +25,7 @@ from pathlib import Path
 from torchrl_marl_attack.attacks import make_crafter
 from torchrl_marl_attack.attacks.spec import AttackSpec
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
+from torchrl_marl_attack.envs.tasks import observation_bounds
 from torchrl_marl_attack.experiments.grid import Cell, CellKey, Grid
 from torchrl_marl_attack.pretrained import (
     load_adversary,
@@ -35,7 +36,7 @@ from torchrl_marl_attack.pretrained import (
     resolve_adversary_path,
     resolve_team_path,
     shipped_adversary_name,
-    trained_enemy_ai,
+    env_for_team,
 )
 from torchrl_marl_attack.seeding import check_stream
 from torchrl_marl_attack.utils import atomic_json
@@ -113,7 +114,8 @@ def _finished(folder: Path, sig: dict) -> dict | None:
     done, results = folder / "cell.json", folder / "results.json"
     if done.exists() and results.exists() and json.loads(done.read_text()) == sig:
         summary = json.loads(results.read_text())
-        needed = REPORT_FIELDS + (ATTACK_REPORT_FIELDS if summary.get("attack") == "perturb" else ())
+        needed = (REPORT_FIELDS if summary.get("task", {}).get("has_win", True) else ("mean_return",))
+        needed += ATTACK_REPORT_FIELDS if summary.get("attack") == "perturb" else ()
         if all(k in summary for k in needed):
             return summary
     return None
@@ -197,9 +199,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
     map_name = meta["map"]
 
     # ---- every check before the first battle: team, adversaries (map, sizes, victim), crafters
-    import torchrl_marl_attack as tma
-
-    env = tma.make_env(map_name, num_envs=1, enemy_ai=trained_enemy_ai(meta))
+    env = env_for_team(meta, num_envs=1)
     load_team(team_path, env=env)
     paths, not_run, loaded = {}, {}, {}
     for cell in grid.cells:
@@ -214,7 +214,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
             raise ValueError(f"cell {cell.key}: adversary {path} was trained for victim {loaded[path].victim}, "
                              f"not victim {cell.key.victim}")
         if cell.spec.crafter is not None:
-            make_crafter(cell.spec.crafter, layout=env.layout, **cell.spec.crafter_options)
+            make_crafter(cell.spec.crafter, layout=env.layout, bounds=observation_bounds(env), **cell.spec.crafter_options)
     adversary_paths = {(c.adversary, c.key.victim): paths[c.key] for c in grid.cells
                        if c.adversary is not None and c.key in paths}
 
@@ -253,7 +253,8 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
 def _line(k: int, n: int, task: dict, summary: dict, start: float, left_s: float | None) -> str:
     names = ", ".join(str(key) for key in task["keys"])
     left = "" if left_s is None else f", about {left_s / 60:.1f} min left"
-    return (f"[{k}/{n}] {names}: {task['episodes']} battles, win {summary['win_rate']:.1%}, reward "
+    win = f"win {summary['win_rate']:.1%}, " if "win_rate" in summary else ""
+    return (f"[{k}/{n}] {names}: {task['episodes']} battles, {win}reward "
             f"{summary['mean_return']:.2f}; elapsed {(time.perf_counter() - start) / 60:.1f} min{left}")
 
 

@@ -1,13 +1,17 @@
-"""Train the victim team: recurrent QMIX (or VDN) on the combat scenario.
+"""Train the victim team: recurrent QMIX (or VDN) on the combat scenario or any task.
 
-The training loop of ``recipes/train_team.py`` (its config, ``recipes/config/train_team.yaml``, is the
-schema of ``cfg``), in the library so that other recipes, benchmarks and tests call it
-without importing a recipe::
+The training loop of ``recipes/train_team.py`` (its config, ``recipes/config/train_team.yaml`` with
+the ``env`` group of ``recipes/config/env/``, is the schema of ``cfg``), in the library so that
+other recipes, benchmarks and tests call it without importing a recipe::
 
-    from omegaconf import OmegaConf
+    from torchrl_marl_attack.experiments import compose_config
     from torchrl_marl_attack.training import train_team
-    cfg = OmegaConf.load("recipes/config/train_team.yaml"); cfg.pop("hydra")
-    train_team(cfg)   # doctest: +SKIP
+    train_team(compose_config("recipes/config", "train_team", ["env=vmas_navigation"]))   # doctest: +SKIP
+
+The task is ``cfg.env.name``: ``combat`` (the battle of ``cfg.map`` against ``cfg.enemy_ai``)
+or any name :func:`~torchrl_marl_attack.envs.make_task_env` takes (``vmas:<scenario>``,
+``pettingzoo:<module>``) with ``cfg.env.kwargs`` and ``cfg.env.max_steps``; the checkpoint
+records it, so that an evaluation rebuilds the same task from the file alone.
 
 One run, top to bottom: a vectorised env, TorchRL's ``Collector`` with an
 epsilon-greedy masked policy, whole episodes cut out of the stream into a
@@ -37,15 +41,24 @@ from torchrl.objectives import HardUpdate, ValueEstimators
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
-import torchrl_marl_attack as tma
 from torchrl_marl_attack.data import EpisodeAssembler
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import AgentQNetwork, make_exploration, make_mixer, make_team_policy, team_env
 from torchrl_marl_attack.objectives import RecurrentQMixerLoss
 from torchrl_marl_attack.pretrained import load_team, resolve_team_path, save_team
+from torchrl_marl_attack.envs.tasks import make_task_env
 from torchrl_marl_attack.envs.torchrl_env import check_device
 from torchrl_marl_attack.seeding import seed_record
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
+
+
+def task_of(cfg: DictConfig) -> dict:
+    """The task of a training config: ``{"name", "max_steps", "kwargs"}`` for :func:`make_task_env`."""
+    env = cfg.env
+    if env.name == "combat":
+        return {"name": cfg.map, "max_steps": None, "kwargs": {"enemy_ai": cfg.enemy_ai}}
+    return {"name": str(env.name), "max_steps": env.max_steps,
+            "kwargs": OmegaConf.to_container(env.kwargs, resolve=True) if env.get("kwargs") else {}}
 
 
 def train_team(cfg: DictConfig) -> dict:
@@ -56,8 +69,14 @@ def train_team(cfg: DictConfig) -> dict:
     device = check_device(cfg.device)
 
     # ---- env, networks, loss
-    base = tma.make_env(cfg.map, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=cfg.enemy_ai,
-                        stream="train")
+    task = task_of(cfg)
+    combat = cfg.env.name == "combat"
+
+    def make(num_envs: int, stream: str):
+        return make_task_env(task["name"], num_envs=num_envs, device=device, seed=cfg.seed, stream=stream,
+                             max_steps=task["max_steps"], **task["kwargs"])
+
+    base = make(cfg.env.num_envs, "train")
     qnet = AgentQNetwork(base.layout.size, base.n_actions, base.n_agents,
                          hidden_size=cfg.network.hidden_size, recurrent=cfg.network.recurrent).to(device)
     env = team_env(base, qnet)
@@ -81,11 +100,11 @@ def train_team(cfg: DictConfig) -> dict:
 
     # in-run evaluations (which choose best.safetensors) draw from their own stream, never
     # from the training battles nor from those that selection and reports use
-    eval_env = team_env(tma.make_env(cfg.map, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
-                                     enemy_ai=cfg.enemy_ai, stream="eval"), qnet)
+    eval_env = team_env(make(cfg.eval.episodes, "eval"), qnet)
+    score = "win_rate" if base.task.has_win else "mean_return"  # what best.safetensors is chosen on
 
     # ---- resume
-    step, updates, episodes_seen, best_win = 0, 0, 0, -1.0
+    step, updates, episodes_seen, best_win = 0, 0, 0, -float("inf")
     history: list[dict] = []
     last = out / "last.pt"
     if cfg.resume and last.exists():
@@ -123,15 +142,16 @@ def train_team(cfg: DictConfig) -> dict:
         save_team(out / name, qnet, mixer, map_name=base.map.name, mixer_kind=cfg.mixer.kind, state_dim=state_dim,
                   mixer_embed_dim=cfg.mixer.embed_dim, config=OmegaConf.to_container(cfg, resolve=True),
                   extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
-                         **extra},
-                  enemy_ai=cfg.enemy_ai)
+                         **({} if combat else {"task": task}), **extra},
+                  enemy_ai=cfg.enemy_ai if combat else None)
 
     start = time.perf_counter()
     wall_offset = history[-1]["wall_s"] if history else 0.0  # wall time before a resume
     next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
     next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
-    win_rate = history[-1]["win_rate"] if history else float("nan")
-    bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True, desc=f"{cfg.map} {cfg.mixer.kind}")
+    win_rate = history[-1][score] if history else float("nan")
+    bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True,
+               desc=f"{base.map.name} {cfg.mixer.kind}")
     pending_updates = 0.0
     stop = False
     for batch in collector:
@@ -172,20 +192,22 @@ def train_team(cfg: DictConfig) -> dict:
             summary = evaluate(eval_env, policy).summary()
             summary.update(step=step, wall_s=wall_offset + time.perf_counter() - start)
             history.append(summary)
-            win_rate = summary["win_rate"]
+            win_rate = summary[score]
             for k in ("win_rate", "mean_return", "mean_length"):
-                logger.log_scalar(f"eval/{k}", summary[k], step=step)
+                if k in summary:
+                    logger.log_scalar(f"eval/{k}", summary[k], step=step)
             if win_rate > best_win:
                 best_win = win_rate
                 save_team_file("best.safetensors", {"eval": summary})
             atomic_json(history, out / "evaluations.json")
-            if cfg.eval.stop_win_rate is not None and win_rate >= cfg.eval.stop_win_rate:
+            if combat and cfg.eval.stop_win_rate is not None and win_rate >= cfg.eval.stop_win_rate:
                 stop = True
         if step >= next_ckpt or stop:
             next_ckpt += cfg.checkpoint_interval
             save_checkpoint()
         bar.update(batch.numel())
-        bar.set_postfix(win=f"{win_rate:.1%}", eps=f"{float(exploration.eps):.2f}", eps_done=episodes_seen)
+        bar.set_postfix(**({"win": f"{win_rate:.1%}"} if combat else {"return": f"{win_rate:.2f}"}),
+                        eps=f"{float(exploration.eps):.2f}", eps_done=episodes_seen)
         if stop or step >= cfg.total_steps:
             break
     bar.close()
