@@ -284,5 +284,5 @@ def test_the_default_adversary_is_the_one_shipped_for_the_victim():
     shipped = load_pretrained_adversary("owr_2s3z_v2").network.state_dict()
     assert len(learned) == 1 and learned[0].victim == 2
     assert all(torch.equal(v, shipped[k]) for k, v in learned[0].adversary.state_dict().items())
-    with pytest.raises(ValueError, match=r"no shipped owr adversary for victim 3 of map '2s3z'.*victim=3"):
-        build_attack_policy(AttackSpec("direct", target="owr", victim=3), team, env)
+    with pytest.raises(ValueError, match=r"no shipped ow adversary for victim 3 of map '2s3z'.*victim=3"):
+        build_attack_policy(AttackSpec("direct", target="ow", victim=3), team, env)

@@ -25,7 +25,7 @@ from safetensors.torch import load_file, safe_open, save_file
 from torchrl_marl_attack.modules.qnet import AgentQNetwork, make_mixer
 from torchrl_marl_attack.utils import atomic_write
 
-__all__ = ["Team", "save_team", "load_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
+__all__ = ["Team", "save_team", "load_team", "env_for_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
            "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path", "trained_enemy_ai",
            "resolve_adversary_path", "pretrained_adversary_path", "shipped_adversary_name", "PRETRAINED_ADVERSARIES", "read_metadata",
            "read_adversary_metadata", "read_checkpoint_metadata"]
@@ -116,6 +116,29 @@ def check_compatible(meta: dict, env, path="checkpoint") -> None:
         raise CheckpointMismatchError(f"{path} does not fit this env: " + "; ".join(problems)
                                       + f". Use a checkpoint trained on {env.map.name!r} or make_env({meta['map']!r}).")
     warn_if_other_enemy_ai(meta, env, path, stacklevel=4)
+
+
+def env_for_team(meta: dict, num_envs: int = 1, device="cpu", seed: int | None = None, stream: str | None = None,
+                 absent_agents=(), enemy_ai: str | None = None):
+    """The env a team checkpoint was trained on, from its metadata alone.
+
+    A team of the battle (no ``"task"`` in its metadata) plays its map against ``enemy_ai``
+    (default: the scripted AI it was trained against), ``absent_agents`` removed; a team of
+    another task (``vmas:...``, ``pettingzoo:...``) plays that task with the arguments it was
+    trained with (:func:`~torchrl_marl_attack.envs.make_task_env`), where the battle's
+    options do not apply and are refused.
+    """
+    from torchrl_marl_attack.envs.tasks import make_task_env
+
+    task = meta.get("task")
+    if task is None:
+        return make_task_env(meta["map"], num_envs=num_envs, device=device, seed=seed, stream=stream,
+                             absent_agents=tuple(absent_agents), enemy_ai=enemy_ai or trained_enemy_ai(meta))
+    given = {k: v for k, v in (("absent_agents", tuple(absent_agents)), ("enemy_ai", enemy_ai)) if v}
+    if given:
+        raise ValueError(f"{sorted(given)} apply to the combat battle only; this team was trained on {task['name']!r}")
+    return make_task_env(task["name"], num_envs=num_envs, device=device, seed=seed, stream=stream,
+                         max_steps=task.get("max_steps"), **(task.get("kwargs") or {}))
 
 
 def trained_enemy_ai(meta: dict) -> str:
@@ -285,11 +308,11 @@ def load_pretrained(name: str = "qmix_2s3z", env=None, device="cpu") -> Team:
 ADVERSARY_FORMAT = "torchrl_marl_attack.adversary/1"
 #: Shipped adversaries of the shipped 2s3z team: for victim agent 0, ``ow`` / ``owr`` read the
 #: victim's observation and the global state, ``ow_obs`` / ``owr_obs`` the victim's observation
-#: only, as the paper's; ``owr_2s3z_v1`` (the second Stalker) and ``owr_2s3z_v2`` (a Zealot) are
-#: OWR for another victim (``<prefix>_<map>_v<victim>``, see :func:`shipped_adversary_name`).
+#: only, as the paper's; ``owr_2s3z_v1`` (the second Stalker) and ``owr_2s3z_v2`` to ``_v4`` (the
+#: Zealots) are OWR for another victim (``<prefix>_<map>_v<victim>``, see :func:`shipped_adversary_name`).
 PRETRAINED_ADVERSARIES = {name: f"{name}.safetensors"
                           for name in ("ow_2s3z", "owr_2s3z", "ow_obs_2s3z", "owr_obs_2s3z", "owr_2s3z_v1",
-                                       "owr_2s3z_v2")}
+                                       "owr_2s3z_v2", "owr_2s3z_v3", "owr_2s3z_v4")}
 
 
 @dataclass
@@ -385,7 +408,7 @@ def shipped_adversary_name(prefix: str, map_name: str, victim: int = 0) -> str |
 
     >>> shipped_adversary_name("owr", "2s3z"), shipped_adversary_name("owr", "2s3z", victim=2)
     ('owr_2s3z', 'owr_2s3z_v2')
-    >>> shipped_adversary_name("owr", "2s3z", victim=4) is None
+    >>> shipped_adversary_name("ow", "2s3z", victim=4) is None
     True
     """
     name = f"{prefix}_{map_name}" + ("" if int(victim) == 0 else f"_v{int(victim)}")

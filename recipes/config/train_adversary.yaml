@@ -12,11 +12,13 @@
 #   owr_obs_2s3z: python recipes/train_adversary.py total_steps=2000000 regulariser=cost lambda_=0.02
 #                   optim.lr_end=0.00005 eval.episodes=512   (best.safetensors, 9 min here beside a second run)
 #   (the _obs ones chosen against the earlier constant-lr ones on seed-5 battles)
-#   owr_2s3z_v1 / owr_2s3z_v2 (OWR for the second Stalker / a Zealot, 0.4):
+#   owr_2s3z_v1 .. owr_2s3z_v4 (OWR for the second Stalker and the three Zealots; v1, v2 in 0.4, v3, v4 in 0.5):
 #                 python recipes/train_adversary.py use_state=true total_steps=2000000 regulariser=cost lambda_=0.02
-#                   optim.lr_end=0.00005 eval.episodes=512 victim=1|2 threads=1   (28 min each on one core)
+#                   optim.lr_end=0.00005 eval.episodes=512 victim=1|2|3|4 threads=1
+#                   (28 min each on one core; v3 and v4 56 min each, run side by side beside two team trainings)
 #                 then recipes/select_checkpoint.py kind=adversary between best and final on the select stream
-#                 (victim 1: best, 1.3% team win vs 4.1%; victim 2: final, 1.7% vs 2.6%; 1000 battles each)
+#                 (1000 battles each; victim 1: best, 1.3% team win vs 4.1%; victim 2: final, 1.7% vs 2.6%;
+#                 victim 3: best, 1.1% vs 2.5%; victim 4: best, 0.5% vs 1.3%)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
 victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
 enemy_ai: null                 # the scripted enemy's targeting; default: the one the team was trained against
