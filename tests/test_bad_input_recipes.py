@@ -13,17 +13,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _cfg(name, tmp_path, overrides):
-    cfg = OmegaConf.load(ROOT / "recipes" / "config" / f"{name}.yaml")
-    cfg.pop("hydra")
-    cfg.pop("defaults", None)
-    cfg.output_dir = str(tmp_path / "out")
+    from torchrl_marl_attack.experiments import compose_config
+
+    cfg = compose_config(ROOT / "recipes" / "config", name, [f"output_dir={tmp_path / 'out'}"])
     for k, v in overrides.items():
         OmegaConf.update(cfg, k, v, force_add=True)
     return cfg
 
 
 TEAM_CASES = [
-    ({"map": "5m"}, KeyError, "unknown map .5m.; registered maps"),
+    ({"map": "5m"}, ValueError, "unknown combat map .5m.; registered maps"),
+    ({"env.name": "vmas:no_such"}, ValueError, "unknown VMAS scenario 'no_such'"),
+    ({"env.name": "vmas:navigation"}, ValueError, "needs max_steps"),
+    ({"env.name": "gym:CartPole"}, ValueError, "unknown task family 'gym'"),
     ({"enemy_ai": "smart"}, ValueError, "enemy_ai must be one of"),
     ({"env.num_envs": 0}, ValueError, "num_envs must be an integer >= 1, got 0"),
     ({"mixer.kind": "attention"}, ValueError, "unknown mixer 'attention'"),

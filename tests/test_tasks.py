@@ -52,7 +52,7 @@ def test_the_battle_is_a_task_with_a_win_and_the_noop_rule():
 
 @pytest.mark.parametrize("name, kwargs, match", [
     ("gym:CartPole", {}, "unknown task family 'gym'"),
-    ("vmas:no_such_scenario", {"max_steps": 5}, "unknown VMAS scenario 'no_such_scenario'"),
+    ("vmas:no_such_scenario", {}, "unknown VMAS scenario 'no_such_scenario'"),
     ("vmas:navigation", {}, "needs max_steps"),
     ("2s3z", {"max_steps": 5}, "max_steps does not apply to the combat map"),
     ("no_such_map", {}, "unknown combat map 'no_such_map'"),
@@ -175,3 +175,25 @@ def test_a_task_team_is_selected_by_return_on_the_select_stream(nav_team, tmp_pa
     returns = [s.mean_return for s in selection.scores]
     assert returns == sorted(returns, reverse=True) and selection.chosen == selection.scores[0].candidate
     assert read_metadata(tmp_path / "chosen.safetensors")["selection"]["stream"] == "select"
+
+
+def test_a_task_report_has_returns_and_figures_without_a_win(nav_team, tmp_path):
+    from torchrl_marl_attack.experiments import write_report
+    from torchrl_marl_attack.selection import select_checkpoint
+
+    team = tmp_path / "team.safetensors"
+    select_checkpoint([nav_team], "team", output=team, episodes=4)
+    grid = Grid.from_dict({"sections": {
+        "direct": {"episodes": 4, "axes": {"policy": {"none": {"threat": "none"}, "lw": {"threat": "direct", "target": "lw"}}}},
+        "fgsm": {"episodes": 4, "spec": {"threat": "perturb", "crafter": "fgsm", "target": "lw"},
+                 "axes": {"epsilon": {"values": [0.1, 0.5], "set": "crafter_options.epsilon"}}}}}, n_agents=2)
+    decl = {"title": "t", "baseline": {"section": "direct", "policy": "none"},
+            "tables": [{"title": "Direct", "rows": [{"each": {"section": "direct", "axis": "policy"}, "label": "{policy}"}],
+                        "columns": [{"header": "return", "metric": "mean_return", "format": "num_ci"},
+                                    {"header": "reduction", "metric": "reduction", "format": "num"}]}],
+            "figures": [{"kind": "epsilon_sweep", "file": "eps.png", "series": [{"label": "FGSM", "section": "fgsm"}]}]}
+    results = run_grid(grid, str(team), tmp_path / "out", progress=False)
+    write_report(results, decl, tmp_path / "out", command="test")
+    report = (tmp_path / "out" / "REPORT.md").read_text()
+    assert (tmp_path / "out" / "eps.png").stat().st_size > 0
+    assert "its team mean return there" in report and "| lw |" in report

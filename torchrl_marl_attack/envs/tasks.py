@@ -234,17 +234,11 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
         if max_steps is not None:
             raise ValueError(f"max_steps does not apply to the combat map {rest!r} (its episode limit is the map's)")
         return make_env(rest, num_envs=num_envs, device=device, seed=seed, stream=stream, **kwargs)
-    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"task {name!r} needs max_steps, an integer >= 1 (the episode limit), got {max_steps!r}")
-    battle_seed = _battle_seed(seed, stream)  # an unknown stream is refused before anything is built
     if family == "vmas":
-        from torchrl.envs import VmasEnv
         from vmas import scenarios as vmas_scenarios
 
         if rest not in vmas_scenarios:
             raise ValueError(f"unknown VMAS scenario {rest!r}; VMAS has {sorted(vmas_scenarios)}")
-        base = VmasEnv(rest, num_envs=num_envs, device=device, continuous_actions=False, categorical_actions=True,
-                       max_steps=max_steps, seed=battle_seed, **kwargs)
     else:
         try:
             module = importlib.import_module(rest)
@@ -253,6 +247,15 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
                              f"parallel_env, e.g. 'mpe2.simple_spread_v4' (pip install mpe2)") from None
         if not hasattr(module, "parallel_env"):
             raise ValueError(f"{rest!r} has no parallel_env; name a PettingZoo env module such as 'mpe2.simple_spread_v4'")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"task {name!r} needs max_steps, an integer >= 1 (the episode limit), got {max_steps!r}")
+    battle_seed = _battle_seed(seed, stream)  # an unknown stream is refused before anything is built
+    if family == "vmas":
+        from torchrl.envs import VmasEnv
+
+        base = VmasEnv(rest, num_envs=num_envs, device=device, continuous_actions=False, categorical_actions=True,
+                       max_steps=max_steps, seed=battle_seed, **kwargs)
+    else:
         from torchrl.envs import PettingZooWrapper
         from torchrl.envs.utils import MarlGroupMapType
 

@@ -72,7 +72,11 @@ def _theta_curves(results, fig_decl, path, **_):
 
 def _epsilon_sweep(results, fig_decl, path, **_):
     plt = _plt()
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.4))
+    panels = [("win_rate", "team win rate"), ("misclassification_rate", "misclassification"),
+              ("mean_return", "total team reward"), ("target_success_rate", "target-action success")]
+    if any("win_rate" not in s for s in results.summaries.values()):  # a task without a win: returns only
+        panels = panels[1:]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.4))
     for series in fig_decl["series"]:
         by = series.get("by")
         groups = results.grid.labels(series["section"], by) if by else [None]
@@ -82,9 +86,9 @@ def _epsilon_sweep(results, fig_decl, path, **_):
             if not cells:
                 continue
             name = series["label"].format(**({by: g.upper()} if by else {}))
-            for ax, key in zip(axes, ("win_rate", "misclassification_rate", "mean_return", "target_success_rate")):
+            for ax, (key, _) in zip(axes, panels):
                 ax.plot([e for e, _ in cells], [s[key] for _, s in cells], "o-", label=name)
-    for ax, title in zip(axes, ("team win rate", "misclassification", "total team reward", "target-action success")):
+    for ax, (_, title) in zip(axes, panels):
         ax.set(xlabel="epsilon", title=title)
     axes[0].legend(fontsize=7)
     _save(fig, path)

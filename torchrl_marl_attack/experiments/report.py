@@ -486,9 +486,10 @@ def selection_note(path: str) -> str:
     if not sel:
         return f"`{shown_path(path)}` (no selection recorded)"
     chosen = next(c for c in sel["candidates"] if c["candidate"] == sel["chosen"])
-    return (f"`{shown_path(path)}`: chosen among {len(sel['candidates'])} candidate(s) on {chosen['episodes']} battles "
-            f"of seed {sel['seed']} of the {sel['stream']!r} stream ({sel['criterion']}; its team win rate there "
-            f"{_pct(chosen['win_rate'])})")
+    score = (f"its team win rate there {_pct(chosen['win_rate'])}" if chosen.get("win_rate") is not None
+             else f"its team mean return there {chosen['mean_return']:.2f}")  # a task without a win
+    return (f"`{shown_path(path)}`: chosen among {len(sel['candidates'])} candidate(s) on {chosen['episodes']} episodes "
+            f"of seed {sel['seed']} of the {sel['stream']!r} stream ({sel['criterion']}; {score})")
 
 
 def versions() -> str:
