@@ -132,13 +132,22 @@ def test_the_grid_runs_and_resumes_a_task_team(nav_team, tmp_path):
     assert saved["mean_return"] == first.get("direct", policy="lw", victim=1)["mean_return"]
 
 
-def test_pettingzoo_env_through_the_wrapper():
+def test_pettingzoo_env_through_the_wrapper(tmp_path):
     pytest.importorskip("mpe2", reason="the PettingZoo MPE envs live in mpe2: pip install -e '.[envs]'")
     env = make_task_env("pettingzoo:mpe2.simple_spread_v4", num_envs=2, seed=0, stream="eval", max_steps=5, N=2)
     check_env_specs(env)
     assert (env.n_agents, env.n_actions) == (2, 5) and not env.task.has_win
     summary = evaluate(env, RandomLegalPolicy(seed=0)).summary()
     assert summary["mean_length"] == 5 and summary["timeout_rate"] == 1.0  # PettingZoo tells its time limit
+    # a team of the same sizes loads against it (the checks read the task, never a battle it has not)
+    from torchrl_marl_attack.modules import AgentQNetwork, make_mixer
+    from torchrl_marl_attack.pretrained import load_team, save_team
+
+    fresh = make_task_env("pettingzoo:mpe2.simple_spread_v4", num_envs=2, max_steps=5, N=2)
+    qnet = AgentQNetwork(fresh.task.obs_dim, fresh.n_actions, fresh.n_agents)
+    save_team(tmp_path / "team.safetensors", qnet, make_mixer("vdn", 2, fresh.task.state_dim), map_name=fresh.task.name,
+              mixer_kind="vdn", state_dim=fresh.task.state_dim, enemy_ai=None)
+    assert load_team(tmp_path / "team.safetensors", env=fresh).metadata["map"] == "pettingzoo:mpe2.simple_spread_v4"
 
 
 def test_the_robustness_grid_and_report_are_checked_before_any_episode(nav_team, tmp_path):

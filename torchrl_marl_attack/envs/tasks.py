@@ -172,6 +172,13 @@ class TaskEnv(TransformedEnv):
         return self.task
 
     @property
+    def battle(self):
+        """None: a task is not the battle (no scripted enemy, no absent agents). Defined here so that
+        ``getattr(env, "battle", None)`` never reaches a ``SerialEnv`` not yet started, whose attribute
+        lookup recurses instead of raising AttributeError."""
+        return None
+
+    @property
     def n_agents(self) -> int:
         return self.task.n_agents
 
