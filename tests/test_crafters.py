@@ -297,12 +297,24 @@ def test_make_crafter_refuses_an_option_that_does_not_apply(name, option):
 
 
 @pytest.mark.parametrize("name", sorted(TAKES))
-@pytest.mark.parametrize("option", ["thta", "epsilon_", "feature_mask", "bounds"])
+@pytest.mark.parametrize("option", ["thta", "epsilon_", "feature_mask"])
 def test_make_crafter_refuses_an_unknown_option(name, option):
     message = re.escape(f"unknown crafter option {option!r} for crafter {name!r}; {name} takes {sorted(TAKES[name])}")
     for value in (0.5, None):  # a typo is refused even as null
         with pytest.raises(ValueError, match=message):
             make_crafter(name, **{option: value})
+
+
+@pytest.mark.parametrize("name", sorted(TAKES))
+def test_bounds_come_from_the_env_not_from_the_attack(name):
+    """``bounds`` is a property of the task (make_crafter's keyword, from the observation spec), never an
+    attack option: a spec or config that sets it is refused."""
+    from torchrl_marl_attack.attacks import check_crafter_options
+
+    assert make_crafter(name, bounds=(-float("inf"), float("inf"))).bounds == (-float("inf"), float("inf"))
+    assert make_crafter(name).bounds == (-1.0, 1.0)  # the battle's range by default
+    with pytest.raises(ValueError, match=re.escape(f"unknown crafter option 'bounds' for crafter {name!r}")):
+        check_crafter_options(name, {"bounds": [0, 1]})
 
 
 @pytest.mark.parametrize("name", sorted(TAKES))
