@@ -18,7 +18,7 @@ from torchrl_marl_attack.envs import (
     register_unit_type,
 )
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"
 
 __all__ = ["CombatEnv", "CombatParallelEnv", "CombatScenario", "MAPS", "MapSpec", "UnitType", "make_env", "register_map",
            "register_unit_type", "__version__"]
