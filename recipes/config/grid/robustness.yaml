@@ -52,7 +52,7 @@ sections:
 report:
   title: "Robustness of a team to one compromised agent: ${task}"
   intro:
-    - "Targets: Random, QMIX Worst (the victim's action that minimises the mixer's Q_total) and Local Worst (LW, the victim's own lowest-Q action); the learned OW / OWR targets need an adversary trained on this task and are not run. Metrics are returns (this task has no win); the reduction is the clean team's return minus the attacked one's."
+    - "Targets: Random, QMIX Worst (the victim's action that minimises the mixer's Q_total) and Local Worst (LW, the victim's own lowest-Q action); the learned OW / OWR targets need an adversary trained on the task and are not in this grid (the battle's are in recipes/paper.py's). The tables show returns, which every task has (a task without a win, such as VMAS's or MPE's, has no win rate; results.json has the battle's win rates); the reduction is the clean team's return minus the attacked one's."
     - "Intervals are 95% (normal for means, Wilson for rates); rates other than the return are per attacked step."
   baseline: {section: direct, policy: none}
   tables:
