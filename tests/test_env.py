@@ -237,3 +237,17 @@ def test_evaluate_reports_which_agents_survived_each_battle():
     assert summary["survival_rate_in_wins"][1] == pytest.approx(survived[result.won, 1].float().mean().item())
     env = tma.make_env("2s3z", num_envs=8, seed=0, absent_agents=(0,))
     assert not evaluate(env, FocusFirePolicy.for_env(env)).survived[:, 0].any()  # absent from the start
+
+
+def test_trajectory_digest_repeats_and_tells_other_battles_apart():
+    from torchrl_marl_attack.envs.digest import trajectory_digest
+    from torchrl_marl_attack.modules import RandomLegalPolicy
+
+    def d(**kw):
+        options = {"seed": 0, "stream": "eval", **kw}
+        return trajectory_digest(tma.make_env("3m", num_envs=4, **options), RandomLegalPolicy(seed=0), steps=60)
+
+    reference = d()
+    assert d() == reference                                # the same battles, bit for bit, resets included
+    assert d(stream="report") != reference                 # other start positions
+    assert d(enemy_ai="focus") != reference                # other dynamics from the same start
