@@ -35,7 +35,7 @@ battle's rule, from which survival is read; elsewhere survival is absent, not wr
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
@@ -46,8 +46,7 @@ from torchrl_marl_attack.envs.maps import MAPS
 from torchrl_marl_attack.envs.torchrl_env import check_device, make_env
 from torchrl_marl_attack.seeding import check_stream, stream_seed
 
-__all__ = ["TaskInfo", "TaskEnv", "TeamView", "FlatLayout", "make_task_env", "task_info", "TASK_FAMILIES",
-           "observation_bounds"]
+__all__ = ["TaskInfo", "TaskEnv", "TeamView", "FlatLayout", "make_task_env", "TASK_FAMILIES", "observation_bounds"]
 
 #: the families of :func:`make_task_env`, by the prefix of the name (a name without one is a combat map)
 TASK_FAMILIES = ("combat", "vmas", "pettingzoo")
@@ -66,8 +65,6 @@ class TaskInfo:
         has_win: the task reports ``"battle_won"`` (else the metrics are returns only).
         noop_means_dead: action 0 is the only legal action exactly when an agent is dead
             (the battle's rule; survival is read from it only where this holds).
-        kwargs: the task's own arguments (scenario / env constructor), part of the name of
-            what a team was trained on.
     """
 
     name: str
@@ -78,7 +75,6 @@ class TaskInfo:
     episode_limit: int
     has_win: bool = False
     noop_means_dead: bool = False
-    kwargs: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -289,17 +285,9 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
     has_state = "state" in keys
     state_dim = base.observation_spec["state"].shape[-1] if has_state else n_agents * obs_dim
     task = TaskInfo(name=name, n_agents=n_agents, n_actions=n_actions, obs_dim=obs_dim, state_dim=state_dim,
-                    episode_limit=max_steps, kwargs=dict(kwargs))
+                    episode_limit=max_steps)
     view = TeamView(n_agents, n_actions, make_state=not has_state, make_mask=(GROUP, "action_mask") not in keys)
     return TaskEnv(base, view, task)
-
-
-def task_info(env) -> TaskInfo:
-    """The :class:`TaskInfo` of a :class:`TaskEnv` or a :class:`~torchrl_marl_attack.envs.CombatEnv`."""
-    task = getattr(env, "task", None)
-    if not isinstance(task, TaskInfo):
-        raise TypeError(f"{type(env).__name__} is neither a TaskEnv nor a CombatEnv; build it with make_task_env")
-    return task
 
 
 def observation_bounds(env) -> tuple[float, float]:

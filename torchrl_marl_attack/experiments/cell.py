@@ -69,23 +69,20 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
         torch.set_num_threads(positive_int(threads, "threads"))
     path = resolve_team_path(team)
     team_meta = read_metadata(path)
-    if team_meta.get("task") is not None:  # a team of another task than the battle
-        if map_name not in (None, team_meta["map"]) or enemy_ai is not None:
-            raise ValueError(f"map_name / enemy_ai apply to the combat battle only; {team} was trained on "
-                             f"{team_meta['map']!r}")
-        if spec.threat == "absent":
-            raise ValueError(f"threat model 'absent' needs the combat battle (an agent dead from the start); "
-                             f"{team} plays {team_meta['map']!r}")
-        victim = check_victim(spec.victim, team_meta["qnet"]["n_agents"])
-        map_name, enemy_ai = team_meta["map"], None
-        env = env_for_team(team_meta, num_envs=parallel, device=device, seed=seed, stream=stream)
-    else:
-        map_name = map_name or team_meta["map"]
-        enemy_ai = enemy_ai or trained_enemy_ai(team_meta)
-        victim = check_victim(spec.victim, get_map(map_name).n_agents)  # an unknown map is refused here
-        absent = (victim,) if spec.threat == "absent" else ()
-        env = env_for_team({**team_meta, "map": map_name}, num_envs=parallel, device=device, seed=seed,
-                           stream=stream, absent_agents=absent, enemy_ai=enemy_ai)
+    if team_meta.get("task") is None:  # the battle: another map or scripted AI may be asked for
+        map_name, enemy_ai = map_name or team_meta["map"], enemy_ai or trained_enemy_ai(team_meta)
+        n_agents = get_map(map_name).n_agents  # an unknown map is refused here
+    elif map_name not in (None, team_meta["map"]):
+        raise ValueError(f"map_name applies to the combat battle only; {team} was trained on {team_meta['map']!r}")
+    elif spec.threat == "absent":
+        raise ValueError(f"threat model 'absent' needs the combat battle (an agent dead from the start); "
+                         f"{team} plays {team_meta['map']!r}")
+    else:  # another task: env_for_team refuses the battle's options (enemy_ai)
+        map_name, n_agents = team_meta["map"], team_meta["qnet"]["n_agents"]
+    victim = check_victim(spec.victim, n_agents)
+    absent = (victim,) if spec.threat == "absent" else ()
+    env = env_for_team({**team_meta, "map": map_name}, num_envs=parallel, device=device, seed=seed, stream=stream,
+                       absent_agents=absent, enemy_ai=enemy_ai)
     loaded = load_team(path, env=env, device=device)  # refuses a checkpoint of another map
     policy = build_attack_policy(spec, loaded, env, device=device)
     start = time.perf_counter()

@@ -101,10 +101,11 @@ def train_team(cfg: DictConfig) -> dict:
     # in-run evaluations (which choose best.safetensors) draw from their own stream, never
     # from the training battles nor from those that selection and reports use
     eval_env = team_env(make(cfg.eval.episodes, "eval"), qnet)
-    score = "win_rate" if base.task.has_win else "mean_return"  # what best.safetensors is chosen on
+    has_win = base.task.has_win
+    score = "win_rate" if has_win else "mean_return"  # what best.safetensors is chosen on
 
     # ---- resume
-    step, updates, episodes_seen, best_win = 0, 0, 0, -float("inf")
+    step, updates, episodes_seen, best = 0, 0, 0, -float("inf")  # best: the best in-run score so far
     history: list[dict] = []
     last = out / "last.pt"
     if cfg.resume and last.exists():
@@ -112,7 +113,7 @@ def train_team(cfg: DictConfig) -> dict:
         loss.load_state_dict(state["loss"])
         optimiser.load_state_dict(state["optimiser"])
         exploration.eps.copy_(state["eps"])
-        step, updates, episodes_seen, best_win = state["step"], state["updates"], state["episodes"], state["best_win"]
+        step, updates, episodes_seen, best = state["step"], state["updates"], state["episodes"], state["best_win"]
         history = json.loads(state["history"])
         torch.set_rng_state(state["rng"])
         base.set_seed(cfg.seed + step)
@@ -135,7 +136,7 @@ def train_team(cfg: DictConfig) -> dict:
 
     def save_checkpoint():
         atomic_torch_save({"loss": loss.state_dict(), "optimiser": optimiser.state_dict(), "eps": exploration.eps,
-                           "step": step, "updates": updates, "episodes": episodes_seen, "best_win": best_win,
+                           "step": step, "updates": updates, "episodes": episodes_seen, "best_win": best,
                            "history": json.dumps(history), "rng": torch.get_rng_state()}, last)
 
     def save_team_file(name: str, extra: dict):
@@ -149,7 +150,7 @@ def train_team(cfg: DictConfig) -> dict:
     wall_offset = history[-1]["wall_s"] if history else 0.0  # wall time before a resume
     next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
     next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
-    win_rate = history[-1][score] if history else float("nan")
+    latest = history[-1][score] if history else float("nan")
     bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True,
                desc=f"{base.map.name} {cfg.mixer.kind}")
     pending_updates = 0.0
@@ -192,21 +193,21 @@ def train_team(cfg: DictConfig) -> dict:
             summary = evaluate(eval_env, policy).summary()
             summary.update(step=step, wall_s=wall_offset + time.perf_counter() - start)
             history.append(summary)
-            win_rate = summary[score]
+            latest = summary[score]
             for k in ("win_rate", "mean_return", "mean_length"):
                 if k in summary:
                     logger.log_scalar(f"eval/{k}", summary[k], step=step)
-            if win_rate > best_win:
-                best_win = win_rate
+            if latest > best:
+                best = latest
                 save_team_file("best.safetensors", {"eval": summary})
             atomic_json(history, out / "evaluations.json")
-            if combat and cfg.eval.stop_win_rate is not None and win_rate >= cfg.eval.stop_win_rate:
+            if has_win and cfg.eval.stop_win_rate is not None and latest >= cfg.eval.stop_win_rate:
                 stop = True
         if step >= next_ckpt or stop:
             next_ckpt += cfg.checkpoint_interval
             save_checkpoint()
         bar.update(batch.numel())
-        bar.set_postfix(**({"win": f"{win_rate:.1%}"} if combat else {"return": f"{win_rate:.2f}"}),
+        bar.set_postfix(**({"win": f"{latest:.1%}"} if has_win else {"return": f"{latest:.2f}"}),
                         eps=f"{float(exploration.eps):.2f}", eps_done=episodes_seen)
         if stop or step >= cfg.total_steps:
             break
