@@ -44,14 +44,18 @@ ROUND_TRIP = [
                crafter_options={"thetas": (0.1, 0.5, 0.9), "keep": "cheapest", "continuous_only": True,
                                 "max_l0": 20}),
     AttackSpec("perturb", target="qmix_worst", crafter="fgsm", crafter_options={"epsilon": 0.25}),
+    AttackSpec("perturb", target="owr", crafter="djsma", access="queries",
+               access_options={"estimator": "zoo", "coordinates": 16, "max_queries": 200}),
+    AttackSpec("perturb", target="lw", crafter="itfgsm", access="transfer",
+               access_options={"surrogate": "pretrained:qmix_2s3z"}),
 ]
 
 
 @pytest.mark.parametrize("spec", ROUND_TRIP, ids=lambda s: f"{s.threat}-{s.target}-{s.crafter}")
 def test_round_trip_through_a_plain_dict_json_and_yaml(spec):
     d = spec.to_dict()
-    assert list(d) == AttackSpec.field_names() == ["threat", "target", "adversary", "crafter", "crafter_options",
-                                                   "victim", "seed"]
+    assert list(d)[:7] == ["threat", "target", "adversary", "crafter", "crafter_options", "victim", "seed"]
+    assert list(d) == [k for k in AttackSpec.field_names() if k in d]  # later fields only where set
     assert AttackSpec.from_dict(d) == spec
     assert AttackSpec.from_dict(json.loads(json.dumps(d))) == spec  # JSON-able, tuples as lists
     assert AttackSpec.from_dict(OmegaConf.to_container(OmegaConf.create(OmegaConf.to_yaml(d)))) == spec
@@ -144,7 +148,8 @@ def test_a_bad_spec_is_refused_naming_the_value_and_the_valid_ones(fields, messa
 
 @pytest.mark.parametrize("d, message", [
     ({"attack": "direct", "target": "lw"}, r"unknown attack spec key\(s\) \['attack'\]; valid keys: \['threat', "
-                                            r"'target', 'adversary', 'crafter', 'crafter_options', 'victim', 'seed'\]"),
+                                            r"'target', 'adversary', 'crafter', 'crafter_options', 'victim', 'seed', "
+                                            r"'access', 'access_options'\]"),
     ({"threat": "none", "episodes": 4, "map": "3m"}, r"unknown attack spec key\(s\) \['episodes', 'map'\]"),
     (["threat", "none"], r"an attack spec is a dict with keys \['threat'.*got \['threat', 'none'\]"),
 ])

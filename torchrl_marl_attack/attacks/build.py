@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from tensordict.nn import TensorDictSequential
 
+from torchrl_marl_attack.attacks.access import QueryAccess, SurrogateTracker
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
 from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
 from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
@@ -13,7 +14,9 @@ from torchrl_marl_attack.pretrained import (
     PRETRAINED_ADVERSARIES,
     load_adversary,
     load_pretrained_adversary,
+    load_team,
     resolve_adversary_path,
+    resolve_team_path,
     shipped_adversary_name,
 )
 
@@ -38,7 +41,16 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
       target policy (the victim's action replaced by the target's);
     * ``perturb``: :func:`~torchrl_marl_attack.attacks.make_observation_attack_policy`
       with the crafter (built with ``env.layout``, for ``continuous_only``) and the
-      victim's Q-function ``team.qnet.agent_q_function(td, victim)``, moved to ``device``.
+      victim's Q-function as ``spec.access`` allows
+      (:mod:`~torchrl_marl_attack.attacks.access`): ``white_box``
+      ``team.qnet.agent_q_function(td, victim)``; ``queries`` the same behind a
+      :class:`~torchrl_marl_attack.attacks.access.QueryAccess` (values only, queries
+      counted); ``transfer`` the surrogate team's (loaded with ``env``: another map or
+      size is refused), whose GRU state a
+      :class:`~torchrl_marl_attack.attacks.access.SurrogateTracker` carries; moved to ``device``.
+      The target policies read the real team's clean Q-values in every access
+      (step 1 needs only black-box access to the team's actions for OW / OWR; LW and QMIX
+      Worst read Q-values, which a query-only attacker has).
 
     The victim is checked against ``env.n_agents``. For ``ow`` / ``owr`` the adversary
     is loaded with ``env`` (a checkpoint of another map, team or state size is refused);
@@ -98,5 +110,17 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
     target = make_target_policy(spec.target, team, victim, env.n_agents, adversary=adversary, seed=spec.seed)
     if spec.threat == "direct":
         return make_direct_control_policy(team, target)
-    return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter,
-                                          lambda td: team.qnet.agent_q_function(td, victim)).to(device)
+    white_box = lambda td: team.qnet.agent_q_function(td, victim)  # noqa: E731
+    if spec.access == "white_box":
+        return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, white_box).to(device)
+    if spec.access == "queries":
+        victim_q = QueryAccess(white_box, feature_mask=crafter.feature_mask, **spec.access_options)
+        return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, victim_q).to(device)
+    # transfer: the crafter works on the surrogate, whose state follows what the victim saw
+    surrogate = load_team(resolve_team_path(spec.access_options["surrogate"]), env=env, device=device)
+    if surrogate.qnet.config() != team.qnet.config():
+        raise ValueError(f"surrogate {spec.access_options['surrogate']!r} has network {surrogate.qnet.config()}, the "
+                         f"team {team.qnet.config()}: a replica must have the victim's architecture and sizes")
+    tracker = SurrogateTracker(surrogate.qnet, victim)
+    attack = make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, tracker.victim_q)
+    return TensorDictSequential(attack, tracker).to(device)

@@ -47,7 +47,7 @@ from typing import Callable, Sequence
 import torch
 
 __all__ = ["CraftResult", "Crafter", "FGSM", "ItFGSM", "JSMA", "DynamicJSMA", "jacobian", "pair_saliency", "best_pair",
-           "legal_argmax", "reindex", "sequential_jacobian",
+           "legal_argmax", "reindex", "gradient_free", "sequential_jacobian",
            "has_sequential_jacobian"]
 
 QFunction = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -151,7 +151,15 @@ def reindex(q_fn: QFunction, rows: torch.Tensor) -> QFunction:
     analytic = getattr(q_fn, "jacobian", None)
     if analytic is not None:
         sub.jacobian = lambda x, index, weights=None: analytic(x, rows[index], weights)
+    if gradient_free(q_fn):
+        sub.gradient_free = True
     return sub
+
+
+def gradient_free(q_fn: QFunction) -> bool:
+    """Whether ``q_fn`` answers values only (a query-only victim, :mod:`~torchrl_marl_attack.attacks.access`):
+    the crafters then use its estimated ``q_fn.jacobian`` where they would call autograd."""
+    return bool(getattr(q_fn, "gradient_free", False))
 
 
 def legal_argmax(q: torch.Tensor, action_mask: torch.Tensor | None) -> torch.Tensor:
@@ -367,12 +375,19 @@ class FGSM(Crafter):
     def forward(self, x, target, q_fn, action_mask=None):
         x0 = x.detach()
         everyone = torch.arange(x0.shape[0], device=x0.device)
-        with torch.enable_grad():
-            xg = x0.clone().requires_grad_(True)
-            q = q_fn(xg, everyone)
+        if gradient_free(q_fn):  # d CE / d Q = softmax - onehot(choice), through the estimated Jacobian
+            q = q_fn(x0, everyone)
             logits = q if action_mask is None else q.masked_fill(~action_mask, -1e9)
-            loss = torch.nn.functional.cross_entropy(logits, legal_argmax(q.detach(), action_mask), reduction="sum")
-            (grad,) = torch.autograd.grad(loss, xg)
+            choice = torch.nn.functional.one_hot(legal_argmax(q, action_mask), q.shape[-1]).to(q.dtype)
+            _, grad = jacobian(q_fn, x0, everyone, (logits.softmax(-1) - choice)[:, None])
+            grad = grad[:, 0]
+        else:
+            with torch.enable_grad():
+                xg = x0.clone().requires_grad_(True)
+                q = q_fn(xg, everyone)
+                logits = q if action_mask is None else q.masked_fill(~action_mask, -1e9)
+                loss = torch.nn.functional.cross_entropy(logits, legal_argmax(q.detach(), action_mask), reduction="sum")
+                (grad,) = torch.autograd.grad(loss, xg)
         x_adv = self._project(x0 + self.epsilon * grad.sign(), x0)
         x_adv = torch.where(self._within_budget(x_adv, x0)[:, None], x_adv, x0)
         with torch.no_grad():
@@ -411,15 +426,21 @@ class ItFGSM(Crafter):
         iterations = torch.zeros_like(target)
         everyone = torch.arange(x0.shape[0], device=x0.device)
         with torch.no_grad():
-            success = legal_argmax(q_fn(x0, everyone), action_mask) == target
+            q0 = q_fn(x0, everyone)
+            success = legal_argmax(q0, action_mask) == target
+        n_actions = q0.shape[-1]
         active = (~success).nonzero().squeeze(1)
         for _ in range(self.max_iter):
             if active.numel() == 0:
                 break
             xa, x0a, ta = x_adv[active], x0[active], target[active]
-            with torch.enable_grad():
-                xg = xa.clone().requires_grad_(True)
-                (grad,) = torch.autograd.grad(q_fn(xg, active).gather(-1, ta[:, None]).sum(), xg)
+            if gradient_free(q_fn):
+                onehot = torch.zeros(ta.shape[0], 1, n_actions, dtype=x0.dtype, device=x0.device)
+                grad = jacobian(q_fn, xa, active, onehot.scatter_(2, ta[:, None, None], 1.0))[1][:, 0]
+            else:
+                with torch.enable_grad():
+                    xg = xa.clone().requires_grad_(True)
+                    (grad,) = torch.autograd.grad(q_fn(xg, active).gather(-1, ta[:, None]).sum(), xg)
             step = self._project(xa + self.step_size * grad.sign(), x0a)
             step = torch.minimum(torch.maximum(step, x0a - self.epsilon), x0a + self.epsilon).clamp(*self.bounds)
             ok = self._within_budget(step, x0a)

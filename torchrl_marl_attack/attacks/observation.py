@@ -26,7 +26,9 @@ to the ``"attack"`` sub-TensorDict (per battle, [B]):
 * ``clean_observation``: the victim's unperturbed observation; ``clean_action``:
   the action it would have taken;
 * ``success``: the victim took the target action; ``misclassified``: it took
-  another action than its clean one (both False where not attacked).
+  another action than its clean one (both False where not attacked);
+* ``queries``: with a query-only victim (:mod:`~torchrl_marl_attack.attacks.access`), the
+  victim's network evaluations the crafter asked for (absent otherwise).
 
 The module needs the victim's Q-function as a factory ``victim_q(tensordict) ->
 q_fn(x, index)`` (the crafters' protocol). For this project's
@@ -130,8 +132,10 @@ class ObservationAttack(TensorDictModuleBase):
         crafted, l0, l1, linf, iterations = torch.zeros_like(attacked), zeros_l, zeros_f, zeros_f, zeros_l.clone()
         x_adv = x0
         rows = attacked.nonzero().squeeze(1)
+        queries = None
         if rows.numel():
-            q_fn = reindex(self.victim_q(tensordict), rows)  # the crafter sees only the attacked rows
+            victim_q = self.victim_q(tensordict)
+            q_fn = reindex(victim_q, rows)  # the crafter sees only the attacked rows
             legal = None if mask is None else mask[rows, self.victim]
             result = self.crafter(x0[rows], target[rows], q_fn, legal)
             x_adv = x0.clone()
@@ -140,6 +144,7 @@ class ObservationAttack(TensorDictModuleBase):
             crafted[rows] = result.success
             l0, l1, linf = zeros_l.clone(), zeros_f.clone(), zeros_f.clone()
             l0[rows], l1[rows], linf[rows], iterations[rows] = result.l0, result.l1, result.linf, result.iterations
+            queries = getattr(victim_q, "queries", None)  # a query-only victim counts what was asked
         new_obs = obs.clone()
         new_obs[:, self.victim] = x_adv
         tensordict.set(self.obs_key, new_obs)
@@ -148,7 +153,15 @@ class ObservationAttack(TensorDictModuleBase):
         for name, value in (("attacked", attacked), ("crafted", crafted), ("l0", l0), ("l1", l1), ("linf", linf),
                             ("iterations", iterations)):
             tensordict.set(("attack", name), value)
+        if self.counts_queries:
+            tensordict.set(("attack", "queries"), zeros_l.clone() if queries is None else queries)
         return tensordict
+
+    @property
+    def counts_queries(self) -> bool:
+        """Whether the victim is query-only (:class:`~torchrl_marl_attack.attacks.access.QueryAccess`):
+        then ``("attack", "queries")`` [B] holds the queries of each battle's step."""
+        return bool(getattr(self.victim_q, "counts_queries", False))
 
 
 class AttackOutcome(TensorDictModuleBase):

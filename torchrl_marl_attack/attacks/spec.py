@@ -27,8 +27,9 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+from torchrl_marl_attack.attacks.access import ACCESS, check_access_options
 from torchrl_marl_attack.attacks.factory import CRAFTERS, TARGET_POLICIES, check_crafter_options
-from torchrl_marl_attack.pretrained import PRETRAINED_ADVERSARIES
+from torchrl_marl_attack.pretrained import PRETRAINED, PRETRAINED_ADVERSARIES
 from torchrl_marl_attack.seeding import check_seed
 
 __all__ = ["THREAT_MODELS", "threat_model", "AttackSpec", "check_victim", "LEARNED_TARGETS", "PRETRAINED_PREFIX"]
@@ -82,6 +83,10 @@ def _plain(value):
     return value
 
 
+#: fields left out of :meth:`AttackSpec.to_dict` at their default (they came after 0.5's cell signatures)
+_LATER_FIELDS = {"access": "white_box", "access_options": {}}
+
+
 @dataclass(frozen=True)
 class AttackSpec:
     """One attack: a threat model and everything it needs, checked when it is made.
@@ -108,6 +113,14 @@ class AttackSpec:
         victim: the attacked agent's index, an integer >= 0 (checked against the team
             size when the policy is built).
         seed: seed of the ``random`` target policy (an integer).
+        access: what the crafter reads of the victim (``perturb`` only), one of
+            :data:`~torchrl_marl_attack.attacks.access.ACCESS`: ``white_box`` (default, the
+            victim's network and gradient), ``queries`` (its Q-values only, gradients
+            estimated by finite differences, queries counted) or ``transfer`` (a surrogate
+            team's network; the result is sent to the real victim).
+        access_options: the access's options
+            (:data:`~torchrl_marl_attack.attacks.access.ACCESS_OPTIONS`), e.g.
+            ``{"estimator": "zoo", "max_queries": 200}`` or ``{"surrogate": "pretrained:NAME"}``.
 
     Every refusal is a ValueError that names the bad value and the valid ones. The
     spec is plain data: :meth:`to_dict` gives a JSON/YAML-able dict and
@@ -135,6 +148,8 @@ class AttackSpec:
     crafter_options: dict = field(default_factory=dict)
     victim: int = 0
     seed: int = 0
+    access: str = "white_box"
+    access_options: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.validate()
@@ -164,8 +179,28 @@ class AttackSpec:
         check_crafter_options(crafter, dict(options))
         set_("crafter_options", {k: _plain(v) for k, v in options.items() if v is not None})
         set_("adversary", self._checked_adversary(target))
+        access = _name(self.access if self.access is not None else "white_box", ACCESS, "access")
+        set_("access", access)
+        if access != "white_box" and threat != "perturb":
+            raise ValueError(f"access {access!r} is how a crafter reads the victim; it needs threat model 'perturb', "
+                             f"not {threat!r}")
+        access_options = {} if self.access_options is None else self.access_options
+        if not isinstance(access_options, Mapping):
+            raise ValueError(f"access_options must be a dict of option: value, got {access_options!r}")
+        check_access_options(access, dict(access_options))
+        if access == "transfer":
+            self._check_surrogate(access_options.get("surrogate"))
+        set_("access_options", {k: _plain(v) for k, v in access_options.items() if v is not None})
         set_("victim", check_victim(self.victim))
         set_("seed", check_seed(self.seed))
+
+    @staticmethod
+    def _check_surrogate(surrogate) -> None:
+        if isinstance(surrogate, str) and surrogate.startswith(PRETRAINED_PREFIX):
+            name = surrogate[len(PRETRAINED_PREFIX):]
+            if name not in PRETRAINED:
+                raise ValueError(f"unknown pretrained team {name!r} in surrogate={surrogate!r}; shipped: "
+                                 f"{sorted(PRETRAINED)}")
 
     def _checked_adversary(self, target: str | None) -> str | None:
         adversary = self.adversary
@@ -191,12 +226,22 @@ class AttackSpec:
             return tuple(frozen(x) for x in v) if isinstance(v, list) else v
 
         return hash((self.threat, self.target, self.adversary, self.crafter,
-                     tuple(sorted((k, frozen(v)) for k, v in self.crafter_options.items())), self.victim, self.seed))
+                     tuple(sorted((k, frozen(v)) for k, v in self.crafter_options.items())), self.victim, self.seed,
+                     self.access, tuple(sorted((k, frozen(v)) for k, v in self.access_options.items()))))
 
     # ---------------------------------------------------------------- as data
     def to_dict(self) -> dict[str, Any]:
-        """The spec as a plain dict (JSON/YAML-able); :meth:`from_dict` reads it back."""
-        return dataclasses.asdict(self)
+        """The spec as a plain dict (JSON/YAML-able); :meth:`from_dict` reads it back.
+
+        The threat-model fields added after 0.5 (``access``, ``access_options``) appear only where
+        they differ from their defaults, so that a white-box cell keeps the signature (and the
+        resume) it had before them.
+        """
+        d = dataclasses.asdict(self)
+        for name, default in _LATER_FIELDS.items():
+            if d[name] == default:
+                del d[name]
+        return d
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "AttackSpec":

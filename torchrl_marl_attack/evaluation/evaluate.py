@@ -20,6 +20,8 @@ from torchrl_marl_attack.evaluation.stats import mean_ci, proportion_ci
 #: the per-step entries of ``("attack", ...)`` an attacked policy writes
 #: (:mod:`torchrl_marl_attack.attacks.observation`)
 ATTACK_METRICS = ("attacked", "success", "misclassified", "crafted", "l0", "l1", "linf", "iterations")
+#: written by some attacks only: ``queries`` (a query-only victim's network evaluations per attacked step)
+OPTIONAL_ATTACK_METRICS = ("queries",)
 
 __all__ = ["EvaluationResult", "evaluate"]
 
@@ -88,7 +90,9 @@ class EvaluationResult:
         Every rate and mean is over the attacked steps (each with a 95% interval in
         ``<key>_ci95``): ``target_success_rate``, ``misclassification_rate``,
         ``crafter_success_rate``, ``mean_l0``, ``mean_l1``, ``mean_linf``,
-        ``mean_iterations``. ``mean_l1`` counts as 0 every step whose observation was
+        ``mean_iterations``; with a query-only attacker also ``mean_queries`` (per attacked
+        step), ``max_queries`` and ``queries_per_success`` (all queries over the steps
+        where the victim took the target). ``mean_l1`` counts as 0 every step whose observation was
         left unchanged: where the target already was the victim's clean choice (a
         success at no cost) and where a crafter with ``on_failure="clean"`` missed.
         The size of the perturbations actually sent is ``mean_l1_changed``: the mean
@@ -108,6 +112,12 @@ class EvaluationResult:
         for name in ("l0", "l1", "linf", "iterations"):
             m, lo, hi = mean_ci(a[name].float()) if steps else (float("nan"),) * 3
             out[f"mean_{name}"], out[f"mean_{name}_ci95"] = m, [lo, hi]
+        if "queries" in a:  # a query-only attacker: what the victim was asked, per step and per success
+            m, lo, hi = mean_ci(a["queries"].float()) if steps else (float("nan"),) * 3
+            out["mean_queries"], out["mean_queries_ci95"] = m, [lo, hi]
+            out["max_queries"] = int(a["queries"].max()) if steps else 0
+            successes = int(a["success"].sum())
+            out["queries_per_success"] = float(a["queries"].sum()) / successes if successes else float("nan")
         changed = a["l0"] > 0
         p, lo, hi = proportion_ci(changed) if steps else (float("nan"),) * 3
         out["changed_rate"], out["changed_rate_ci95"] = p, [lo, hi]
@@ -198,8 +208,10 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
             attacked = td.get(("attack", "attacked")).reshape(n) & active
             rows = attacked.nonzero().squeeze(1)
             steps.setdefault("battle", []).append(rows.cpu())
-            for k in ATTACK_METRICS[1:]:
-                steps.setdefault(k, []).append(td.get(("attack", k)).reshape(n)[rows].cpu())
+            for k in ATTACK_METRICS[1:] + OPTIONAL_ATTACK_METRICS:
+                value = td.get(("attack", k), None)
+                if value is not None:
+                    steps.setdefault(k, []).append(value.reshape(n)[rows].cpu())
         td = env.step(td)
         nxt = td.get("next")
         returns += nxt.get("reward").reshape(n) * active

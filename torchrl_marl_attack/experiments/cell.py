@@ -98,5 +98,7 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
                    task={"has_win": env.task.has_win, "noop_means_dead": env.task.noop_means_dead}, seed=int(seed), device=str(device),
                    stream=stream, seeds=seeds, attack=spec.threat, target=spec.target, victim=victim,
                    crafter=spec.crafter, crafter_options=dict(spec.crafter_options) if spec.threat == "perturb" else None,
+                   **({"access": spec.access, "access_options": dict(spec.access_options)}
+                      if spec.access != "white_box" else {}),
                    wall_s=time.perf_counter() - start)
     return summary

@@ -106,8 +106,11 @@ def signature(cell: Cell, team: str, adversary: str | None, *, stream: str, devi
     two names is one computation)."""
     spec = cell.spec.to_dict()
     spec["adversary"] = adversary
-    return {"spec": spec, "episodes": int(cell.episodes), "team": team, "team_sha256": file_digest(team),
-            "adversary_sha256": file_digest(adversary), "stream": stream, "device": str(device)}
+    sig = {"spec": spec, "episodes": int(cell.episodes), "team": team, "team_sha256": file_digest(team),
+           "adversary_sha256": file_digest(adversary), "stream": stream, "device": str(device)}
+    if cell.spec.access == "transfer":  # a retrained surrogate invalidates its cells too
+        sig["surrogate_sha256"] = file_digest(resolve_team_path(cell.spec.access_options["surrogate"]))
+    return sig
 
 
 def _finished(folder: Path, sig: dict) -> dict | None:
@@ -215,6 +218,11 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
                              f"not victim {cell.key.victim}")
         if cell.spec.crafter is not None:
             make_crafter(cell.spec.crafter, layout=env.layout, bounds=observation_bounds(env), **cell.spec.crafter_options)
+        if cell.spec.access == "transfer":  # a surrogate of another map or size: refused before any battle
+            surrogate = load_team(resolve_team_path(cell.spec.access_options["surrogate"]), env=env)
+            if surrogate.qnet.config() != load_team(team_path, env=env).qnet.config():
+                raise ValueError(f"cell {cell.key}: surrogate {cell.spec.access_options['surrogate']!r} has network "
+                                 f"{surrogate.qnet.config()}, unlike the team's")
     adversary_paths = {(c.adversary, c.key.victim): paths[c.key] for c in grid.cells
                        if c.adversary is not None and c.key in paths}
 
