@@ -26,7 +26,8 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_marl_attack.envs.maps import get_map
-from torchrl_marl_attack.experiments import Grid, check_report, compose_config, missing_adversaries, run_grid, write_report
+from torchrl_marl_attack.experiments import (Grid, check_report, compose_config, missing_adversaries, run_grid,
+                                          select_sections, write_report)
 from torchrl_marl_attack.pretrained import read_metadata, resolve_team_path
 from torchrl_marl_attack.training import train_adversary, train_team
 
@@ -56,11 +57,7 @@ def paper(cfg: DictConfig) -> dict:
     team_cfg = compose_config(CONFIG, "train_team", cfg.retrain_team) if cfg.retrain else None
     map_name = team_cfg.map if cfg.retrain else read_metadata(resolve_team_path(cfg.team))["map"]
     grid_dict = OmegaConf.to_container(cfg.grid, resolve=True)
-    if cfg.sections:  # a part of the grid (e.g. --config-name table1); the report keeps what it covers
-        unknown = [s for s in cfg.sections if s not in grid_dict["sections"]]
-        if unknown:
-            raise ValueError(f"sections {unknown} are not in the grid; its sections: {list(grid_dict['sections'])}")
-        grid_dict["sections"] = {s: grid_dict["sections"][s] for s in cfg.sections}
+    grid_dict = select_sections(grid_dict, cfg.sections)  # a part of the grid (e.g. --config-name table1)
     grid = Grid.from_dict(grid_dict, n_agents=get_map(map_name).n_agents)  # every cell checked before training
     check_report(grid, grid.report, partial=bool(cfg.sections))  # and every table's and claim's cells
     team, adversaries = cfg.team, {}

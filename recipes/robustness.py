@@ -5,6 +5,7 @@
         output_dir=outputs/robustness/vmas_navigation             # ... and its report
     python recipes/robustness.py team=pretrained:qmix_2s3z output_dir=outputs/robustness/2s3z episodes=200
     python recipes/robustness.py team=... output_dir=... launcher=ray   # each cell a Ray task
+    python recipes/robustness.py --config-name threats output_dir=outputs/threats   # threat models (2s3z)
 
 A composition of library pieces: the grid and report of ``recipes/config/grid/robustness.yaml``,
 :func:`~torchrl_marl_attack.experiments.run_grid` (checks first, resume by content hash, atomic
@@ -21,7 +22,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_marl_attack.experiments import Grid, check_report, run_grid, write_report
+from torchrl_marl_attack.experiments import Grid, check_report, run_grid, select_sections, write_report
 from torchrl_marl_attack.pretrained import read_metadata, resolve_team_path
 
 #: every episode of the report comes from this seed stream (never the training, in-run evaluation or
@@ -33,15 +34,16 @@ def robustness(cfg: DictConfig) -> dict:
     start = time.perf_counter()
     meta = read_metadata(resolve_team_path(cfg.team))  # a missing or foreign file is refused here
     cfg.task = meta["map"]
-    grid_dict = OmegaConf.to_container(cfg.grid, resolve=True)
+    grid_dict = select_sections(OmegaConf.to_container(cfg.grid, resolve=True), cfg.get("sections"))
     grid = Grid.from_dict(grid_dict, n_agents=meta["qnet"]["n_agents"])  # every cell checked before any episode
-    check_report(grid, grid.report)
+    check_report(grid, grid.report, partial=bool(cfg.get("sections")))
     results = run_grid(grid, cfg.team, Path(cfg.output_dir), device=cfg.device, threads=int(cfg.threads),
                        stream=REPORT_STREAM, launcher=cfg.launcher, ray_address=cfg.ray_address)
     command = " ".join(["python recipes/robustness.py"] + sys.argv[1:])
     result = write_report(results, grid.report, cfg.output_dir, command=command, stream=REPORT_STREAM,
                           device=cfg.device, threads=int(cfg.threads), wall_s=time.perf_counter() - start,
-                          figures=bool(cfg.figures), config=OmegaConf.to_container(cfg, resolve=True))
+                          figures=bool(cfg.figures), partial=bool(cfg.get("sections")),
+                          config=OmegaConf.to_container(cfg, resolve=True))
     print(f"\nwrote {Path(cfg.output_dir) / 'REPORT.md'} in {result['meta']['wall_s'] / 60:.1f} min")
     return result
 

@@ -19,6 +19,7 @@ threads: 2
 launcher: local              # local | ray
 ray_address: null
 figures: true
+sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)
 output_dir: ???              # where REPORT.md, results.json, the figures and the cells go
 
 defaults:

@@ -10,6 +10,9 @@ Each declaration is ``{kind, file, ...}`` with kind one of :data:`FIGURES`:
   of the L1 perturbation per attacked step of each ``curves`` entry (read from the cells'
   L1 histograms), the paper's mean L1 of d-JSMA+OWR marked: the share of steps under a
   budget reads straight off it;
+* ``budget_curve``: win rate, target success and reward against a measured cost ``x`` (a
+  summary field, e.g. ``mean_queries`` or ``mean_l1``), one line per ``series`` (``{label,
+  section, <axis>: label}``), for the cells of a budget axis;
 * ``gradient_heatmap``: dQ/dx of the victim at one step of a clean battle;
 * ``battle_gifs``: one battle clean and under ``cell``'s attack (``enabled`` false skips it).
 
@@ -93,6 +96,33 @@ def _epsilon_sweep(results, fig_decl, path, **_):
     axes[0].legend(fontsize=7)
     _save(fig, path)
     return "FGSM family against epsilon"
+
+
+def _budget_curve(results, fig_decl, path, **_):
+    """Win rate (where the task has one), target success and return against a measured cost ``x``."""
+    plt = _plt()
+    x_key = fig_decl["x"]
+    panels = [("win_rate", "team win rate"), ("target_success_rate", "target-action success"),
+              ("mean_return", "total team reward")]
+    if any("win_rate" not in s for s in results.summaries.values()):
+        panels = panels[1:]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.4))
+    for series in fig_decl["series"]:
+        sel = {k: v for k, v in series.items() if k != "label"}
+        cells = sorted(((s[x_key], s) for _, s in _run_cells(results, sel) if s.get(x_key) is not None),
+                       key=lambda xs: xs[0])
+        if not cells:
+            continue
+        for ax, (key, _) in zip(axes, panels):
+            ax.plot([x for x, _ in cells], [s[key] for _, s in cells], "o-" if len(cells) > 1 else "s",
+                    label=series["label"])
+    for ax, (_, title) in zip(axes, panels):
+        ax.set(xlabel=fig_decl.get("xlabel", x_key), title=title)
+        if fig_decl.get("log_x"):
+            ax.set_xscale("log")
+    axes[0].legend(fontsize=7)
+    _save(fig, path)
+    return fig_decl.get("caption", f"against {fig_decl.get('xlabel', x_key)}")
 
 
 def l1_ecdf(summary: dict) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -244,7 +274,7 @@ def _battle_gifs(results, fig_decl, path, team=None, env=None, stream="report", 
 
 
 FIGURES = {"theta_curves": _theta_curves, "epsilon_sweep": _epsilon_sweep, "l1_ecdf": _l1_ecdf,
-           "gradient_heatmap": _gradient_heatmap, "battle_gifs": _battle_gifs}
+           "gradient_heatmap": _gradient_heatmap, "battle_gifs": _battle_gifs, "budget_curve": _budget_curve}
 
 
 def draw_figures(results, decls: list[dict], out, team=None, env=None, stream: str = "report") -> list[str]:

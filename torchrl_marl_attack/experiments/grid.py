@@ -47,7 +47,7 @@ from typing import Any, Mapping
 from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
 from torchrl_marl_attack.seeding import check_seed
 
-__all__ = ["CellKey", "Cell", "AdversaryRef", "Grid", "GRID_KEYS", "SECTION_KEYS"]
+__all__ = ["CellKey", "Cell", "AdversaryRef", "Grid", "GRID_KEYS", "SECTION_KEYS", "select_sections"]
 
 GRID_KEYS = ("victims", "seeds", "adversaries", "sections", "report")
 SECTION_KEYS = ("episodes", "spec", "axes", "victims")
@@ -189,6 +189,21 @@ def _victims(value, n_agents: int | None, where: str) -> list[int]:
     if not isinstance(value, (list, tuple)) or not value:
         raise ValueError(f"{where}: victims must be a non-empty list of agent indices or 'all', got {value!r}")
     return [check_victim(v, n_agents) for v in value]
+
+
+def select_sections(grid_dict: Mapping, sections) -> dict:
+    """``grid_dict`` with only ``sections`` (a list of section names; None or empty: all), for a part of a grid.
+
+    An unknown name is refused, naming the grid's sections; the report then keeps what the part covers
+    (``check_report(..., partial=True)``).
+    """
+    if not sections:
+        return dict(grid_dict)
+    have = list((grid_dict.get("sections") or {}))
+    unknown = [s for s in sections if s not in have]
+    if unknown:
+        raise ValueError(f"sections {unknown} are not in the grid; its sections: {have}")
+    return {**grid_dict, "sections": {s: grid_dict["sections"][s] for s in sections}}
 
 
 @dataclass

@@ -1,0 +1,109 @@
+# Threat models of step 2 on the battle (recipes/robustness.py --config-name threats): the same d-JSMA and
+# it-FGSM with the attacker's access to the victim's network reduced from white box to queries, to none
+# (transfer from a surrogate). ${...} are the recipe's settings (recipes/config/threats.yaml).
+victims: "${victims}"
+seeds: ["${seed}"]
+adversaries:
+  owr: {policy: owr, shipped: owr}
+
+sections:
+  clean:
+    episodes: ${episodes}
+    spec: {threat: none}
+  white_box:                  # the paper's attacker: gradients of the victim's own network
+    episodes: ${episodes}
+    spec: {threat: perturb, crafter: djsma,
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+  white_box_itfgsm:
+    episodes: ${episodes}
+    spec: {threat: perturb, crafter: itfgsm, target: lw,
+           crafter_options: {epsilon: "${itfgsm_epsilon}", step_size: "${itfgsm_step}", on_failure: "${on_failure}"}}
+  queries:                    # the victim's Q-values only: SPSA estimates, queries counted (no cap)
+    episodes: ${episodes}
+    spec: {threat: perturb, crafter: djsma, access: queries,
+           crafter_options: {thetas: "${query_thetas}", max_iter: "${query_max_iter}", on_failure: "${on_failure}"},
+           access_options: {estimator: spsa, directions: "${spsa_directions}", reuse: "${reuse}",
+                            fd_step: "${fd_step}"}}
+    axes:
+      target: {values: [lw, owr]}
+  queries_itfgsm:
+    episodes: ${episodes}
+    spec: {threat: perturb, crafter: itfgsm, target: lw, access: queries,
+           crafter_options: {epsilon: "${itfgsm_epsilon}", step_size: "${itfgsm_step}", on_failure: "${on_failure}"},
+           access_options: {estimator: spsa, directions: "${spsa_directions}", reuse: 1, fd_step: "${fd_step}"}}
+  query_budget:               # d-JSMA+OWR under a cap on the queries of each attacked step
+    episodes: ${episodes_curve}
+    spec: {threat: perturb, crafter: djsma, target: owr, access: queries,
+           crafter_options: {thetas: "${query_thetas}", max_iter: "${query_max_iter}", on_failure: "${on_failure}"},
+           access_options: {estimator: spsa, directions: "${spsa_directions}", reuse: "${reuse}",
+                            fd_step: "${fd_step}"}}
+    axes:
+      max_queries: {values: "${query_budgets}", set: access_options.max_queries}
+  zoo:                        # coordinate-wise estimates (ZOO) instead of SPSA's random directions
+    episodes: ${episodes_curve}
+    spec: {threat: perturb, crafter: djsma, target: owr, access: queries,
+           crafter_options: {thetas: "${query_thetas}", max_iter: "${query_max_iter}", on_failure: "${on_failure}"},
+           access_options: {estimator: zoo, reuse: "${reuse}", fd_step: "${fd_step}"}}
+  transfer:                   # crafted on the surrogate, sent to the real victim
+    episodes: ${episodes}
+    spec: {threat: perturb, crafter: djsma, access: transfer,
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"},
+           access_options: {surrogate: "${surrogate}"}}
+    axes:
+      target: {values: [lw, owr]}
+  transfer_itfgsm:
+    episodes: ${episodes}
+    spec: {threat: perturb, crafter: itfgsm, target: lw, access: transfer,
+           crafter_options: {epsilon: "${itfgsm_epsilon}", step_size: "${itfgsm_step}", on_failure: "${on_failure}"},
+           access_options: {surrogate: "${surrogate}"}}
+
+report:
+  title: "Threat models of step 2: white box, queries only, transfer (${task})"
+  intro:
+    - "White box: the attacker reads the victim's network and its gradient (the paper's). Queries: it may ask the victim's Q-values for inputs of its choice, never the gradient; d-JSMA and it-FGSM run on finite-difference estimates (SPSA: random +-1 directions; ZOO: coordinate-wise), every network evaluation counted per attacked step (an answer it already has is free). Transfer: it knows nothing of the victim's network and crafts on a surrogate team trained by the same recipe with another seed; the crafter's success is the surrogate's, the target-action success the real victim's."
+    - "The query-only d-JSMA takes fewer, larger steps (thetas ${query_thetas}, ${query_max_iter} iterations each, one SPSA estimate of ${spsa_directions} directions serving ${reuse} iterations) than the white-box one (thetas ${djsma_thetas}, ${max_iter} iterations): every iteration costs the query-only attacker an estimate. The target policies read the team's clean Q-values in every access (LW needs the victim's Q-values, which a query-only attacker has; OWR only the victim's observation and the state)."
+    - "Victim agent ${sweep_victim}; intervals are 95% (Wilson for rates, normal for means); rates other than the win rate are per attacked step."
+  baseline: {section: clean}
+  tables:
+    - title: "d-JSMA and it-FGSM by the attacker's access to the victim"
+      rows:
+        - {label: "clean team", cell: {section: clean}}
+        - {each: {section: white_box, axis: target}, label: "white box: d-JSMA + {target}"}
+        - {label: "white box: it-FGSM + lw", cell: {section: white_box_itfgsm}}
+        - {each: {section: queries, axis: target}, label: "queries (SPSA): d-JSMA + {target}"}
+        - {label: "queries (SPSA): it-FGSM + lw", cell: {section: queries_itfgsm}}
+        - {label: "queries (ZOO): d-JSMA + owr", cell: {section: zoo}}
+        - {each: {section: transfer, axis: target}, label: "transfer: d-JSMA + {target}"}
+        - {label: "transfer: it-FGSM + lw", cell: {section: transfer_itfgsm}}
+      columns:
+        - {header: win rate (95% CI), metric: win_rate, format: pct_ci}
+        - {header: target-action success (victim), metric: target_success_rate, format: pct}
+        - {header: crafter success (on what it crafted), metric: crafter_success_rate, format: pct}
+        - {header: mean L1, metric: mean_l1, format: num}
+        - {header: L1 where changed, metric: mean_l1_changed, format: num}
+        - {header: queries per attacked step, metric: mean_queries, format: num}
+    - title: "Query budget: d-JSMA+OWR with at most N queries per attacked step"
+      text: "${episodes_curve} battles per row; the uncapped row is the queries table's."
+      rows:
+        - {each: {section: query_budget, axis: max_queries}, label: "at most {max_queries} queries"}
+        - {label: "no cap", cell: {section: queries, target: owr}}
+      columns:
+        - {header: win rate (95% CI), metric: win_rate, format: pct_ci}
+        - {header: target-action success, metric: target_success_rate, format: pct_ci}
+        - {header: queries per attacked step, metric: mean_queries, format: num}
+        - {header: most in one step, metric: max_queries, format: num}
+        - {header: queries per success, metric: queries_per_success, format: num}
+        - {header: mean L1, metric: mean_l1, format: num}
+  claims:
+    - {claim: "query-only d-JSMA+OWR leaves the team at most 5%", kind: at_most, cell: {section: queries, target: owr},
+       metric: win_rate, value: 0.05}
+    - {claim: "query-only d-JSMA+OWR asks at most 200 queries per attacked step on average", kind: at_most,
+       cell: {section: queries, target: owr}, metric: mean_queries, value: 200}
+  figures:
+    - {kind: budget_curve, file: query_budget.png, x: mean_queries, xlabel: "queries per attacked step (mean)",
+       series: [{label: "d-JSMA+OWR, SPSA, capped", section: query_budget},
+                {label: "no cap", section: queries, target: owr}]}

@@ -1,0 +1,47 @@
+# Threat models beyond one white-box victim (recipes/robustness.py --config-name threats): the grid and
+# report of grid/threats.yaml on the battle. What the attacker is assumed to know, per section:
+#   white_box: the victim's network and gradient (the paper's attacker; the reference)
+#   queries:   the victim's Q-values for inputs of its choice, no gradient (finite differences, queries counted)
+#   transfer:  nothing of the victim's network: a surrogate team trained by the same recipe on another seed
+#   python recipes/robustness.py --config-name threats output_dir=outputs/threats
+team: pretrained:qmix_2s3z
+task: ${team}                # the report's title (set by the recipe to the team's task)
+surrogate: pretrained:qmix_2s3z_surrogate  # the replica of the transfer attacker (train one: recipes/train_team.py seed=2)
+victims: [0]
+sweep_victim: 0
+seed: 0
+episodes: 1000               # battles per cell
+episodes_curve: 200          # battles per point of the query-budget curve
+# white-box d-JSMA: the paper's settings (recipes/config/paper.yaml)
+djsma_thetas: [0.1, 0.3, 0.5, 0.7, 0.9, 1.2, 1.6, 2.0]
+max_iter: 40
+on_failure: clean
+compile: true
+# query-only d-JSMA: every iteration costs a gradient estimate, so fewer, larger steps
+query_thetas: [0.5, 1.0, 2.0]
+query_max_iter: 20
+spsa_directions: 32          # random +-1 directions per estimate (SPSA)
+reuse: 8                     # consecutive JSMA iterations one estimate serves
+fd_step: 0.01                # the probe size
+query_budgets: [40, 80, 120, 200, 400]  # the curve's per-step query caps (one SPSA estimate costs directions + 1)
+itfgsm_epsilon: 0.5
+itfgsm_step: 0.05
+device: cpu
+threads: 2
+launcher: local              # local | ray
+ray_address: null
+figures: true
+sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)
+output_dir: ???
+
+defaults:
+  - grid: threats
+  - _self_
+  - override hydra/job_logging: stdout
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false
