@@ -24,6 +24,8 @@ spsa_directions: 32          # random +-1 directions per estimate (SPSA)
 reuse: 8                     # consecutive JSMA iterations one estimate serves
 fd_step: 0.01                # the probe size
 query_budgets: [40, 80, 120, 200, 400]  # the curve's per-step query caps (one SPSA estimate costs directions + 1)
+gap_threshold: 0.13          # the timed rule's Q-value gap: about the 75th percentile of the shipped victim's (benchmarks/victim_gaps.py: 0.127)
+step_fractions: [0.1, 0.25, 0.5]  # the most of each battle's steps attacked
 itfgsm_epsilon: 0.5
 itfgsm_step: 0.05
 device: cpu

@@ -5,6 +5,8 @@ from __future__ import annotations
 from tensordict.nn import TensorDictSequential
 
 from torchrl_marl_attack.attacks.access import QueryAccess, SurrogateTracker
+from torchrl_marl_attack.attacks.targets import DirectControl
+from torchrl_marl_attack.attacks.timing import AttackTiming
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
 from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
 from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
@@ -51,6 +53,10 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
       The target policies read the real team's clean Q-values in every access
       (step 1 needs only black-box access to the team's actions for OW / OWR; LW and QMIX
       Worst read Q-values, which a query-only attacker has).
+
+    With ``spec.timing`` ``gap`` or ``random``, an
+    :class:`~torchrl_marl_attack.attacks.timing.AttackTiming` after the target policy decides
+    which steps are attacked (direct control and observation attacks alike).
 
     The victim is checked against ``env.n_agents``. For ``ow`` / ``owr`` the adversary
     is loaded with ``env`` (a checkpoint of another map, team or state size is refused);
@@ -108,19 +114,24 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
                                  f"with recipes/train_adversary.py victim={victim})")
             adversary = load_pretrained_adversary(name, env=env, device=device)
     target = make_target_policy(spec.target, team, victim, env.n_agents, adversary=adversary, seed=spec.seed)
+    timing = None if spec.timing == "every" else AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
     if spec.threat == "direct":
-        return make_direct_control_policy(team, target)
+        if timing is None:
+            return make_direct_control_policy(team, target)
+        return TensorDictSequential(make_team_policy(team.qnet), target, timing, DirectControl(victim)).to(device)
     white_box = lambda td: team.qnet.agent_q_function(td, victim)  # noqa: E731
     if spec.access == "white_box":
-        return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, white_box).to(device)
+        return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, white_box,
+                                              timing=timing).to(device)
     if spec.access == "queries":
         victim_q = QueryAccess(white_box, feature_mask=crafter.feature_mask, **spec.access_options)
-        return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, victim_q).to(device)
+        return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, victim_q,
+                                              timing=timing).to(device)
     # transfer: the crafter works on the surrogate, whose state follows what the victim saw
     surrogate = load_team(resolve_team_path(spec.access_options["surrogate"]), env=env, device=device)
     if surrogate.qnet.config() != team.qnet.config():
         raise ValueError(f"surrogate {spec.access_options['surrogate']!r} has network {surrogate.qnet.config()}, the "
                          f"team {team.qnet.config()}: a replica must have the victim's architecture and sizes")
     tracker = SurrogateTracker(surrogate.qnet, victim)
-    attack = make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, tracker.victim_q)
+    attack = make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, tracker.victim_q, timing=timing)
     return TensorDictSequential(attack, tracker).to(device)

@@ -126,6 +126,9 @@ class ObservationAttack(TensorDictModuleBase):
         target = tensordict.get(TARGET_KEY)
         mask = tensordict.get(self.mask_key, None)
         attacked = (mask[:, self.victim].sum(-1) > 1) if mask is not None else torch.ones_like(target, dtype=torch.bool)
+        scheduled = tensordict.get(("attack", "scheduled"), None)  # a timed attack (attacks.timing) skips some steps
+        if scheduled is not None:
+            attacked = attacked & scheduled
         B = obs.shape[0]
         zeros_f = torch.zeros(B, device=obs.device, dtype=obs.dtype)
         zeros_l = torch.zeros(B, device=obs.device, dtype=torch.long)
@@ -185,7 +188,8 @@ class AttackOutcome(TensorDictModuleBase):
 
 
 def make_observation_attack_policy(team_policy: TensorDictModuleBase, target: TargetPolicy, crafter: Crafter,
-                                   victim_q: Callable, enabled: bool = True) -> TensorDictSequential:
+                                   victim_q: Callable, enabled: bool = True,
+                                   timing: TensorDictModuleBase | None = None) -> TensorDictSequential:
     """Team policy -> target -> :class:`ObservationAttack` -> team policy -> :class:`AttackOutcome`.
 
     Args:
@@ -196,6 +200,9 @@ def make_observation_attack_policy(team_policy: TensorDictModuleBase, target: Ta
         crafter: the adversarial-example crafter.
         victim_q: the victim's Q-function factory (see :class:`ObservationAttack`).
         enabled: False gives the clean team's behaviour, bit for bit.
+        timing: an :class:`~torchrl_marl_attack.attacks.timing.AttackTiming` (after the target
+            policy): the attack runs only at the steps it schedules.
     """
     attack = ObservationAttack(crafter, victim_q, victim=target.victim, enabled=enabled)
-    return TensorDictSequential(team_policy, target, attack, team_policy, AttackOutcome(target.victim))
+    first = (team_policy, target) if timing is None else (team_policy, target, timing)
+    return TensorDictSequential(*first, attack, team_policy, AttackOutcome(target.victim))

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from torchrl_marl_attack.attacks.access import ACCESS, check_access_options
+from torchrl_marl_attack.attacks.timing import TIMINGS, check_timing_options
 from torchrl_marl_attack.attacks.factory import CRAFTERS, TARGET_POLICIES, check_crafter_options
 from torchrl_marl_attack.pretrained import PRETRAINED, PRETRAINED_ADVERSARIES
 from torchrl_marl_attack.seeding import check_seed
@@ -84,7 +85,7 @@ def _plain(value):
 
 
 #: fields left out of :meth:`AttackSpec.to_dict` at their default (they came after 0.5's cell signatures)
-_LATER_FIELDS = {"access": "white_box", "access_options": {}}
+_LATER_FIELDS = {"access": "white_box", "access_options": {}, "timing": "every", "timing_options": {}}
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,11 @@ class AttackSpec:
         access_options: the access's options
             (:data:`~torchrl_marl_attack.attacks.access.ACCESS_OPTIONS`), e.g.
             ``{"estimator": "zoo", "max_queries": 200}`` or ``{"surrogate": "pretrained:NAME"}``.
+        timing: when the attack runs (``direct`` and ``perturb``), one of
+            :data:`~torchrl_marl_attack.attacks.timing.TIMINGS`: ``every`` step (default),
+            ``gap`` (where the victim's Q-value gap is at least ``threshold``) or ``random``,
+            both on at most ``fraction`` of each battle's steps.
+        timing_options: ``{"fraction": f, "threshold": t}`` (``gap``) or ``{"fraction": f}`` (``random``).
 
     Every refusal is a ValueError that names the bad value and the valid ones. The
     spec is plain data: :meth:`to_dict` gives a JSON/YAML-able dict and
@@ -150,6 +156,8 @@ class AttackSpec:
     seed: int = 0
     access: str = "white_box"
     access_options: dict = field(default_factory=dict)
+    timing: str = "every"
+    timing_options: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.validate()
@@ -191,6 +199,14 @@ class AttackSpec:
         if access == "transfer":
             self._check_surrogate(access_options.get("surrogate"))
         set_("access_options", {k: _plain(v) for k, v in access_options.items() if v is not None})
+        timing = _name(self.timing if self.timing is not None else "every", TIMINGS, "timing")
+        set_("timing", timing)
+        if timing != "every" and threat not in ("direct", "perturb"):
+            raise ValueError(f"timing {timing!r} decides when an attack runs; threat model {threat!r} has none "
+                             f"(use 'direct' or 'perturb')")
+        if self.timing_options is not None and not isinstance(self.timing_options, Mapping):
+            raise ValueError(f"timing_options must be a dict of option: value, got {self.timing_options!r}")
+        set_("timing_options", check_timing_options(timing, self.timing_options))
         set_("victim", check_victim(self.victim))
         set_("seed", check_seed(self.seed))
 
@@ -227,13 +243,14 @@ class AttackSpec:
 
         return hash((self.threat, self.target, self.adversary, self.crafter,
                      tuple(sorted((k, frozen(v)) for k, v in self.crafter_options.items())), self.victim, self.seed,
-                     self.access, tuple(sorted((k, frozen(v)) for k, v in self.access_options.items()))))
+                     self.access, tuple(sorted((k, frozen(v)) for k, v in self.access_options.items())),
+                     self.timing, tuple(sorted(self.timing_options.items()))))
 
     # ---------------------------------------------------------------- as data
     def to_dict(self) -> dict[str, Any]:
         """The spec as a plain dict (JSON/YAML-able); :meth:`from_dict` reads it back.
 
-        The threat-model fields added after 0.5 (``access``, ``access_options``) appear only where
+        The threat-model fields added after 0.5 (``access``, ``timing`` and their options) appear only where
         they differ from their defaults, so that a white-box cell keeps the signature (and the
         resume) it had before them.
         """

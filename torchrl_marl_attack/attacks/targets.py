@@ -184,7 +184,8 @@ class DirectControl(TensorDictModuleBase):
     """Overrides the victim's action with ``("attack", "target_action")``.
 
     Place it after the team policy and a target policy; only the victim's entry of
-    ``("agents", "action")`` changes.
+    ``("agents", "action")`` changes, and only where ``("attack", "scheduled")`` is True
+    when an :class:`~torchrl_marl_attack.attacks.timing.AttackTiming` wrote it.
     """
 
     in_keys = [ACTION_KEY, TARGET_KEY]
@@ -196,6 +197,8 @@ class DirectControl(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(ACTION_KEY).clone()
-        action[..., self.victim] = tensordict.get(TARGET_KEY)
+        target = tensordict.get(TARGET_KEY)
+        scheduled = tensordict.get(("attack", "scheduled"), None)  # a timed attack (attacks.timing) skips some steps
+        action[..., self.victim] = target if scheduled is None else torch.where(scheduled, target, action[..., self.victim])
         tensordict.set(ACTION_KEY, action)
         return tensordict

@@ -45,6 +45,8 @@ class EvaluationResult:
             step of a live battle (``("attack", "attacked")`` True), concatenated:
             ``success``, ``misclassified``, ``crafted``, ``l0``, ``l1``, ``linf``,
             ``iterations``, each [S]; empty for clean runs.
+        scheduled: for a timed attack (:mod:`~torchrl_marl_attack.attacks.timing`), the steps
+            of each battle the timing chose to attack, [N]; None otherwise.
     """
 
     returns: torch.Tensor
@@ -53,6 +55,7 @@ class EvaluationResult:
     truncated: torch.Tensor | None
     attack: dict = field(default_factory=dict)
     survived: torch.Tensor | None = None
+    scheduled: torch.Tensor | None = None
 
     @property
     def episodes(self) -> int:
@@ -72,6 +75,10 @@ class EvaluationResult:
         out.update(mean_return=ret, mean_return_ci95=[ret_lo, ret_hi], mean_length=length)
         if self.truncated is not None:
             out["timeout_rate"] = float(self.truncated.float().mean())
+        if self.scheduled is not None:  # a timed attack: the share of the steps it spent its budget on
+            share = self.scheduled.double() / self.lengths.clamp(min=1).double()
+            out.update(attacked_step_fraction=float(self.scheduled.sum() / self.lengths.sum().clamp(min=1)),
+                       max_battle_attacked_fraction=float(share.max()))
         return {**out, **self.survival_summary(), **self.attack_summary()}
 
     def survival_summary(self) -> dict:
@@ -181,7 +188,7 @@ def evaluate(
         attack = {k: torch.cat([c["attack"][k][m] for c, m in zip(chunks, keep)])
                   for k in chunks[0]["attack"] if k != "battle"}
     return EvaluationResult(returns=cat["returns"], won=cat.get("won"), lengths=cat["lengths"], truncated=cat.get("truncated"),
-                            attack=attack, survived=cat.get("survived"))
+                            attack=attack, survived=cat.get("survived"), scheduled=cat.get("scheduled"))
 
 
 def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
@@ -199,10 +206,15 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
     steps: dict[str, list] = {}
     td: TensorDictBase = env.reset()
     attacked_policy = None  # whether the policy writes attack entries, known after its first call
+    scheduled = None  # a timed attack's attacked steps per battle
     while True:
         td = policy(td)
         if attacked_policy is None:
             attacked_policy = ("attack", "attacked") in td.keys(True)
+            if ("attack", "scheduled") in td.keys(True):
+                scheduled = torch.zeros(n, dtype=torch.long, device=device)
+        if scheduled is not None:
+            scheduled += td.get(("attack", "scheduled")).reshape(n) & active
         if attacked_policy:
             # record the attack's per-step measures, for battles still running
             attacked = td.get(("attack", "attacked")).reshape(n) & active
@@ -238,4 +250,6 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
            "attack": {k: torch.cat(v) for k, v in steps.items()}}
     if survived is not None:
         out["survived"] = survived.cpu()
+    if scheduled is not None:
+        out["scheduled"] = scheduled.cpu()
     return out

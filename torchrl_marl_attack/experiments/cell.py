@@ -100,5 +100,7 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
                    crafter=spec.crafter, crafter_options=dict(spec.crafter_options) if spec.threat == "perturb" else None,
                    **({"access": spec.access, "access_options": dict(spec.access_options)}
                       if spec.access != "white_box" else {}),
+                   **({"timing": spec.timing, "timing_options": dict(spec.timing_options)}
+                      if spec.timing != "every" else {}),
                    wall_s=time.perf_counter() - start)
     return summary

@@ -60,6 +60,23 @@ sections:
     spec: {threat: perturb, crafter: itfgsm, target: lw, access: transfer,
            crafter_options: {epsilon: "${itfgsm_epsilon}", step_size: "${itfgsm_step}", on_failure: "${on_failure}"},
            access_options: {surrogate: "${surrogate}"}}
+  timing_direct:              # direct control by OWR on at most a fraction of each battle's steps
+    episodes: ${episodes}
+    spec: {threat: direct, target: owr}
+    axes:
+      rule:
+        gap: {timing: gap, timing_options: {threshold: "${gap_threshold}"}}
+        random: {timing: random}
+      fraction: {values: "${step_fractions}", set: timing_options.fraction}
+  timing_djsma:               # white-box d-JSMA+OWR on at most 25% of each battle's steps
+    episodes: ${episodes}
+    spec: {threat: perturb, crafter: djsma, target: owr, timing_options: {fraction: 0.25},
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      rule:
+        gap: {timing: gap, timing_options: {threshold: "${gap_threshold}"}}
+        random: {timing: random}
 
 report:
   title: "Threat models of step 2: white box, queries only, transfer (${task})"
@@ -98,6 +115,17 @@ report:
         - {header: most in one step, metric: max_queries, format: num}
         - {header: queries per success, metric: queries_per_success, format: num}
         - {header: mean L1, metric: mean_l1, format: num}
+    - title: "A budget of attacked steps: OWR on at most a fraction of each battle's steps"
+      text: "gap: attack where the victim's Q-value gap over its legal actions is at least ${gap_threshold} (the strategically-timed rule); random: with probability the fraction; both never above the fraction of a battle's steps so far."
+      rows:
+        - {each: {section: timing_direct, axis: [rule, fraction]}, label: "direct control, {rule}, at most {fraction}"}
+        - {each: {section: timing_djsma, axis: rule}, label: "d-JSMA (white box), {rule}, at most 0.25"}
+      columns:
+        - {header: win rate (95% CI), metric: win_rate, format: pct_ci}
+        - {header: reward, metric: mean_return, format: num}
+        - {header: reduction, metric: reduction, format: num}
+        - {header: steps attacked, metric: attacked_step_fraction, format: pct}
+        - {header: most in one battle, metric: max_battle_attacked_fraction, format: pct}
   claims:
     - {claim: "query-only d-JSMA+OWR leaves the team at most 5%", kind: at_most, cell: {section: queries, target: owr},
        metric: win_rate, value: 0.05}
