@@ -7,7 +7,9 @@ Compares, on a random 96-64-64-11 ReLU network and random inputs in [-1, 1] with
 random target action other than the clean argmax (all actions legal):
 
 * ours: JSMA with a fixed theta (eager and ``torch.compile``-fused pair search),
-  d-JSMA, it-FGSM, on the whole batch at once;
+  d-JSMA, it-FGSM, on the whole batch at once; and d-JSMA / it-FGSM query-only (on
+  SPSA / ZOO finite-difference estimates, ``attacks.access.QueryOracle``), with the
+  queries per sample;
 * torchattacks' ``JSMA`` (pairwise, increasing only, loops over samples) on the first
   ``--baseline-samples`` inputs (it is slow; ours are also reported on that subset),
   and ART's ``SaliencyMapMethod`` (single features, target gradient only, batched).
@@ -30,6 +32,7 @@ import time
 import torch
 
 from torchrl_marl_attack.attacks import JSMA, DynamicJSMA, ItFGSM, stateless_q
+from torchrl_marl_attack.attacks.access import QueryOracle
 from torchrl_marl_attack.attacks.crafters import legal_argmax
 
 
@@ -47,7 +50,7 @@ def make_problem(batch: int, seed: int):
     return net, x, target
 
 
-def report(name, seconds, n, x0, x_adv, target, net, iterations=None):
+def report(name, seconds, n, x0, x_adv, target, net, iterations=None, queries=None):
     with torch.no_grad():
         success = legal_argmax(net(x_adv), None) == target
     l1 = (x_adv - x0).abs().sum(-1)
@@ -56,6 +59,8 @@ def report(name, seconds, n, x0, x_adv, target, net, iterations=None):
     if iterations is not None:
         row["sample_iterations"] = int(iterations.sum())
         row["us_per_sample_iteration"] = 1e6 * seconds / max(1, int(iterations.sum()))
+    if queries is not None:
+        row["queries_per_sample"] = queries.float().mean().item()
     return row
 
 
@@ -144,6 +149,19 @@ def main(argv=None):
         rows.append(report(name, seconds, args.batch, x, r.x, target, net, r.iterations))
         rows.append(report(name + " [subset]", seconds * (sub.stop / args.batch), sub.stop, x[sub], r.x[sub],
                            target[sub], net, r.iterations[sub]))
+    # query-only: the same crafters on finite-difference estimates of the network's Jacobian (attacks.access)
+    query_only = {
+        "ours d-JSMA, queries (SPSA 32, reuse 8)": (DynamicJSMA(thetas=(0.5, 1.0, 2.0), **budget),
+                                                    dict(estimator="spsa", directions=32, reuse=8)),
+        "ours d-JSMA, queries (ZOO, reuse 8)": (DynamicJSMA(thetas=(0.5, 1.0, 2.0), **budget),
+                                                dict(estimator="zoo", reuse=8)),
+        "ours it-FGSM eps=0.5, queries (SPSA 32)": (ItFGSM(epsilon=0.5, step_size=0.05),
+                                                    dict(estimator="spsa", directions=32)),
+    }
+    for name, (crafter, options) in query_only.items():
+        oracle = QueryOracle(q_fn, n=args.batch, **options)
+        r, seconds = timed(lambda: crafter(x, target, oracle))
+        rows.append(report(name, seconds, args.batch, x, r.x, target, net, r.iterations, oracle.queries))
     for name, fn, n in (("torchattacks JSMA", torchattacks_jsma, sub.stop), ("ART SaliencyMapMethod", art_smm, art_n)):
         try:
             adv, seconds = timed(lambda: fn(net, x[:n], target[:n], args.theta, max_features))
@@ -158,12 +176,14 @@ def main(argv=None):
           f"inputs, ART on the first {art_n}")
     print(f"matmul speed {gflops:.1f} GFLOP/s -> FLOP ideal of one JSMA iteration {ideal_us:.2f} us/sample; "
           f"torch.compile of the pair search {compile_s:.1f} s (once)\n")
-    print("| method | samples | us/sample | success | mean L1 | mean L1 (successes) | us/sample-iteration |")
-    print("|---|---|---|---|---|---|---|")
+    print("| method | samples | us/sample | success | mean L1 | mean L1 (successes) | us/sample-iteration | "
+          "queries/sample |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         it = f"{r['us_per_sample_iteration']:.1f}" if "us_per_sample_iteration" in r else "-"
+        queries = f"{r['queries_per_sample']:.0f}" if "queries_per_sample" in r else "-"
         print(f"| {r['method']} | {r['samples']} | {r['us_per_sample']:.1f} | {r['success']:.1%} | {r['mean_l1']:.2f} "
-              f"| {r['mean_l1_success']:.2f} | {it} |")
+              f"| {r['mean_l1_success']:.2f} | {it} | {queries} |")
     by = {r["method"]: r for r in rows}
     ours_sub = by.get(f"ours JSMA theta={args.theta} (compiled) [subset]")
     ours_full = by.get(f"ours JSMA theta={args.theta} (compiled)")
