@@ -88,7 +88,7 @@ def _plain(value):
 _LATER_FIELDS = {"access": "white_box", "access_options": {}, "timing": "every", "timing_options": {}}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class AttackSpec:
     """One attack: a threat model and everything it needs, checked when it is made.
 
@@ -236,6 +236,10 @@ class AttackSpec:
                 raise ValueError(f"unknown pretrained adversary {name!r} in adversary={adversary!r}; shipped: "
                                  f"{sorted(PRETRAINED_ADVERSARIES)}")
         return adversary
+
+    def __repr__(self):  # the later fields only where set, as in to_dict
+        fields = ", ".join(f"{k}={v!r}" for k, v in self.to_dict().items())
+        return f"AttackSpec({fields})"
 
     def __hash__(self):  # a grid can dedupe its specs; the options dict is hashed as sorted pairs
         def frozen(v):

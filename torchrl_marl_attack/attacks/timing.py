@@ -14,13 +14,13 @@ and :class:`~torchrl_marl_attack.attacks.ObservationAttack` obey:
 both within the budget: at step ``t`` of a battle (from 0) an attack is allowed only while
 the battle's attacked steps stay at most ``fraction * (t + 1)``, so that no battle is ever
 attacked on more than that fraction of its steps, however long it lasts (unused budget
-carries over to later steps). The counters live in the TensorDict
+carries over to later steps; with a fraction below 1 the first step is never attacked). The counters live in the TensorDict
 (``("attack", "timing_steps")``, ``("attack", "timing_attacked")``), carried to the next step
 like the team's GRU state and zeroed where a battle starts (``"is_init"``).
 
     >>> import torch
     >>> from tensordict import TensorDict
-    >>> timing = AttackTiming(victim=0, timing="gap", fraction=0.5, threshold=0.5)
+    >>> timing = AttackTiming(victim=0, timing="gap", fraction=1.0, threshold=0.5)  # every step allowed
     >>> td = TensorDict({"agents": {"action_value": torch.tensor([[[0.0, 1.0]], [[0.0, 0.1]]]),
     ...                             "action_mask": torch.ones(2, 1, 2, dtype=torch.bool)},
     ...                  "is_init": torch.ones(2, 1, dtype=torch.bool)}, [2])
