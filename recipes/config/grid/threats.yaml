@@ -60,6 +60,30 @@ sections:
     spec: {threat: perturb, crafter: itfgsm, target: lw, access: transfer,
            crafter_options: {epsilon: "${itfgsm_epsilon}", step_size: "${itfgsm_step}", on_failure: "${on_failure}"},
            access_options: {surrogate: "${surrogate}"}}
+  budget_l1:                  # white-box d-JSMA under a per-step cap on the perturbation: the curve a defence has to move
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: djsma,
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${l1_caps}", set: crafter_options.max_l1}
+  budget_l0:
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: djsma,
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${l0_caps}", set: crafter_options.max_l0}
+  budget_linf:
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: djsma,
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${linf_caps}", set: crafter_options.max_linf}
   timing_direct:              # direct control by OWR on at most a fraction of each battle's steps
     episodes: ${episodes}
     spec: {threat: direct, target: owr}
@@ -115,6 +139,18 @@ report:
         - {header: most in one step, metric: max_queries, format: num}
         - {header: queries per success, metric: queries_per_success, format: num}
         - {header: mean L1, metric: mean_l1, format: num}
+    - title: "Per-step budget curves: white-box d-JSMA under an L1, L0 or Linf cap"
+      text: "${episodes_budget} battles per row; the uncapped d-JSMA rows are the first table's (${episodes} battles)."
+      rows:
+        - {each: {section: budget_l1, axis: [target, cap]}, label: "d-JSMA + {target}, L1 <= {cap}"}
+        - {each: {section: budget_l0, axis: [target, cap]}, label: "d-JSMA + {target}, L0 <= {cap}"}
+        - {each: {section: budget_linf, axis: [target, cap]}, label: "d-JSMA + {target}, Linf <= {cap}"}
+      columns:
+        - {header: win rate (95% CI), metric: win_rate, format: pct_ci}
+        - {header: target-action success, metric: target_success_rate, format: pct}
+        - {header: mean L1, metric: mean_l1, format: num}
+        - {header: mean L0, metric: mean_l0, format: num1}
+        - {header: mean Linf, metric: mean_linf, format: num}
     - title: "A budget of attacked steps: OWR on at most a fraction of each battle's steps"
       text: "gap: attack where the victim's Q-value gap over its legal actions is at least ${gap_threshold} (the strategically-timed rule); random: with probability the fraction; both never above the fraction of a battle's steps so far."
       rows:
@@ -132,6 +168,9 @@ report:
     - {claim: "query-only d-JSMA+OWR asks at most 200 queries per attacked step on average", kind: at_most,
        cell: {section: queries, target: owr}, metric: mean_queries, value: 200}
   figures:
+    - {kind: budget_curve, file: l1_budget.png, x: mean_l1, xlabel: "mean L1 per attacked step",
+       series: [{label: "d-JSMA+LW, L1 cap", section: budget_l1, target: lw},
+                {label: "d-JSMA+OWR, L1 cap", section: budget_l1, target: owr}]}
     - {kind: budget_curve, file: query_budget.png, x: mean_queries, xlabel: "queries per attacked step (mean)",
        series: [{label: "d-JSMA+OWR, SPSA, capped", section: query_budget},
                 {label: "no cap", section: queries, target: owr}]}
