@@ -346,6 +346,10 @@ class SurrogateTracker(TensorDictModuleBase):
     def victim_q(self, tensordict: TensorDictBase):
         return self.qnet.agent_q_function(self._view(tensordict), self.victim)
 
+    def q_of(self, agent: int):
+        """``victim_q`` of another agent of the replica (several victims share one tracker)."""
+        return lambda tensordict: self.qnet.agent_q_function(self._view(tensordict), agent)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self.qnet.recurrent:
             return tensordict

@@ -5,6 +5,8 @@ from __future__ import annotations
 from tensordict.nn import TensorDictSequential
 
 from torchrl_marl_attack.attacks.access import QueryAccess, SurrogateTracker
+from torchrl_marl_attack.attacks.observation import ObservationAttack
+from torchrl_marl_attack.attacks.several import SeveralVictimsAttack, SeveralVictimsOutcome
 from torchrl_marl_attack.attacks.targets import DirectControl
 from torchrl_marl_attack.attacks.timing import AttackTiming
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
@@ -56,7 +58,9 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
 
     With ``spec.timing`` ``gap`` or ``random``, an
     :class:`~torchrl_marl_attack.attacks.timing.AttackTiming` after the target policy decides
-    which steps are attacked (direct control and observation attacks alike).
+    which steps are attacked (direct control and observation attacks alike). With
+    ``spec.victims``, every victim of the subset is attacked each step, each toward its own
+    target (:mod:`~torchrl_marl_attack.attacks.several`).
 
     The victim is checked against ``env.n_agents``. For ``ow`` / ``owr`` the adversary
     is loaded with ``env`` (a checkpoint of another map, team or state size is refused);
@@ -102,36 +106,57 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
         return make_direct_control_policy(team, None)
     if spec.threat == "perturb":  # the crafter before any adversary is loaded
         crafter = make_crafter(spec.crafter, layout=env.layout, bounds=observation_bounds(env), **spec.crafter_options)
-    adversary = None
-    if spec.target in LEARNED_TARGETS:
-        if spec.adversary is not None:
-            adversary = load_adversary(resolve_adversary_path(spec.adversary), env=env, device=device)
-        else:
-            name = shipped_adversary_name(spec.target, env.map.name, victim)
-            if name is None:
-                raise ValueError(f"no shipped {spec.target} adversary for victim {victim} of map {env.map.name!r} "
-                                 f"(shipped: {sorted(PRETRAINED_ADVERSARIES)}); pass adversary=<path> (train one "
-                                 f"with recipes/train_adversary.py victim={victim})")
-            adversary = load_pretrained_adversary(name, env=env, device=device)
-    target = make_target_policy(spec.target, team, victim, env.n_agents, adversary=adversary, seed=spec.seed)
+    victims = spec.victims or [victim]
+    for v in victims:
+        check_victim(v, env.n_agents)
+    targets = [make_target_policy(spec.target, team, v, env.n_agents, adversary=_adversary(spec, env, v, device),
+                                  seed=spec.seed + i) for i, v in enumerate(victims)]
     timing = None if spec.timing == "every" else AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
+    team_policy = make_team_policy(team.qnet)
+    first = (team_policy,) if timing is None else (team_policy, timing)
     if spec.threat == "direct":
-        if timing is None:
-            return make_direct_control_policy(team, target)
-        return TensorDictSequential(make_team_policy(team.qnet), target, timing, DirectControl(victim)).to(device)
-    white_box = lambda td: team.qnet.agent_q_function(td, victim)  # noqa: E731
-    if spec.access == "white_box":
-        return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, white_box,
-                                              timing=timing).to(device)
-    if spec.access == "queries":
-        victim_q = QueryAccess(white_box, feature_mask=crafter.feature_mask, **spec.access_options)
-        return make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, victim_q,
-                                              timing=timing).to(device)
-    # transfer: the crafter works on the surrogate, whose state follows what the victim saw
-    surrogate = load_team(resolve_team_path(spec.access_options["surrogate"]), env=env, device=device)
-    if surrogate.qnet.config() != team.qnet.config():
-        raise ValueError(f"surrogate {spec.access_options['surrogate']!r} has network {surrogate.qnet.config()}, the "
-                         f"team {team.qnet.config()}: a replica must have the victim's architecture and sizes")
-    tracker = SurrogateTracker(surrogate.qnet, victim)
-    attack = make_observation_attack_policy(make_team_policy(team.qnet), target, crafter, tracker.victim_q, timing=timing)
-    return TensorDictSequential(attack, tracker).to(device)
+        if timing is None and len(victims) == 1:
+            return make_direct_control_policy(team, targets[0])
+        if len(victims) == 1:
+            return TensorDictSequential(team_policy, targets[0], timing, DirectControl(victim)).to(device)
+        pairs = [m for t in targets for m in (t, DirectControl(t.victim))]
+        return TensorDictSequential(*first, *pairs).to(device)
+    tracker = None
+    if spec.access == "transfer":  # the crafter works on the surrogate, whose state follows what the victims saw
+        surrogate = load_team(resolve_team_path(spec.access_options["surrogate"]), env=env, device=device)
+        if surrogate.qnet.config() != team.qnet.config():
+            raise ValueError(f"surrogate {spec.access_options['surrogate']!r} has network {surrogate.qnet.config()}, "
+                             f"the team {team.qnet.config()}: a replica must have the victim's architecture and sizes")
+        tracker = SurrogateTracker(surrogate.qnet, victim)
+
+    def victim_q(v):
+        if tracker is not None:
+            return tracker.q_of(v)
+        white_box = lambda td: team.qnet.agent_q_function(td, v)  # noqa: E731
+        if spec.access == "queries":
+            return QueryAccess(white_box, feature_mask=crafter.feature_mask, **spec.access_options)
+        return white_box
+
+    after = () if tracker is None else (tracker,)
+    if len(victims) == 1:
+        if timing is None:  # the 0.5 composition, module for module
+            attack = make_observation_attack_policy(team_policy, targets[0], crafter, victim_q(victim))
+        else:
+            attack = make_observation_attack_policy(team_policy, targets[0], crafter, victim_q(victim), timing=timing)
+        return (TensorDictSequential(attack, *after) if after else attack).to(device)
+    several = SeveralVictimsAttack(targets, [ObservationAttack(crafter, victim_q(v), victim=v) for v in victims])
+    return TensorDictSequential(*first, several, team_policy, SeveralVictimsOutcome(victims), *after).to(device)
+
+
+def _adversary(spec: AttackSpec, env, victim: int, device):
+    """The learned target's adversary for ``victim`` (the given one, else the shipped one), or None."""
+    if spec.target not in LEARNED_TARGETS:
+        return None
+    if spec.adversary is not None:
+        return load_adversary(resolve_adversary_path(spec.adversary), env=env, device=device)
+    name = shipped_adversary_name(spec.target, env.map.name, victim)
+    if name is None:
+        raise ValueError(f"no shipped {spec.target} adversary for victim {victim} of map {env.map.name!r} "
+                         f"(shipped: {sorted(PRETRAINED_ADVERSARIES)}); pass adversary=<path> (train one "
+                         f"with recipes/train_adversary.py victim={victim})")
+    return load_pretrained_adversary(name, env=env, device=device)

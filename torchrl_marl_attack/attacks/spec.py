@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from torchrl_marl_attack.attacks.access import ACCESS, check_access_options
+from torchrl_marl_attack.attacks.several import check_victims
 from torchrl_marl_attack.attacks.timing import TIMINGS, check_timing_options
 from torchrl_marl_attack.attacks.factory import CRAFTERS, TARGET_POLICIES, check_crafter_options
 from torchrl_marl_attack.pretrained import PRETRAINED, PRETRAINED_ADVERSARIES
@@ -85,7 +86,7 @@ def _plain(value):
 
 
 #: fields left out of :meth:`AttackSpec.to_dict` at their default (they came after 0.5's cell signatures)
-_LATER_FIELDS = {"access": "white_box", "access_options": {}, "timing": "every", "timing_options": {}}
+_LATER_FIELDS = {"access": "white_box", "access_options": {}, "timing": "every", "timing_options": {}, "victims": None}
 
 
 @dataclass(frozen=True, repr=False)
@@ -127,6 +128,10 @@ class AttackSpec:
             ``gap`` (where the victim's Q-value gap is at least ``threshold``) or ``random``,
             both on at most ``fraction`` of each battle's steps.
         timing_options: ``{"fraction": f, "threshold": t}`` (``gap``) or ``{"fraction": f}`` (``random``).
+        victims: several attacked agents at once (``direct`` and ``perturb``), distinct indices
+            that include ``victim`` (the cell's key); each gets its own target policy (OW / OWR:
+            the adversary shipped for it) and crafter call
+            (:mod:`~torchrl_marl_attack.attacks.several`). None (or one agent): ``victim`` alone.
 
     Every refusal is a ValueError that names the bad value and the valid ones. The
     spec is plain data: :meth:`to_dict` gives a JSON/YAML-able dict and
@@ -158,6 +163,7 @@ class AttackSpec:
     access_options: dict = field(default_factory=dict)
     timing: str = "every"
     timing_options: dict = field(default_factory=dict)
+    victims: list | None = None
 
     def __post_init__(self):
         self.validate()
@@ -207,6 +213,18 @@ class AttackSpec:
         if self.timing_options is not None and not isinstance(self.timing_options, Mapping):
             raise ValueError(f"timing_options must be a dict of option: value, got {self.timing_options!r}")
         set_("timing_options", check_timing_options(timing, self.timing_options))
+        if self.victims is not None:
+            victims = check_victims(self.victims)
+            if threat not in ("direct", "perturb"):
+                raise ValueError(f"victims {victims} given for threat model {threat!r}; several victims need 'direct' "
+                                 f"or 'perturb'")
+            if self.victim not in victims:
+                raise ValueError(f"victim {self.victim} (the cell's key) is not one of victims {victims}; set "
+                                 f"victim={victims[0]}")
+            if len(victims) > 1 and self.adversary is not None:
+                raise ValueError(f"adversary {self.adversary!r} is one victim's; with victims {victims} each victim "
+                                 f"uses its shipped adversary (leave adversary unset)")
+            set_("victims", victims if len(victims) > 1 else None)  # one victim is the plain spec
         set_("victim", check_victim(self.victim))
         set_("seed", check_seed(self.seed))
 
@@ -248,13 +266,14 @@ class AttackSpec:
         return hash((self.threat, self.target, self.adversary, self.crafter,
                      tuple(sorted((k, frozen(v)) for k, v in self.crafter_options.items())), self.victim, self.seed,
                      self.access, tuple(sorted((k, frozen(v)) for k, v in self.access_options.items())),
-                     self.timing, tuple(sorted(self.timing_options.items()))))
+                     self.timing, tuple(sorted(self.timing_options.items())),
+                     None if self.victims is None else tuple(self.victims)))
 
     # ---------------------------------------------------------------- as data
     def to_dict(self) -> dict[str, Any]:
         """The spec as a plain dict (JSON/YAML-able); :meth:`from_dict` reads it back.
 
-        The threat-model fields added after 0.5 (``access``, ``timing`` and their options) appear only where
+        The threat-model fields added after 0.5 (``access``, ``timing``, their options, ``victims``) appear only where
         they differ from their defaults, so that a white-box cell keeps the signature (and the
         resume) it had before them.
         """

@@ -34,7 +34,8 @@ and optionally ``victims`` (a list, or ``all``) for that section alone. A ``targ
 that names an entry of ``adversaries`` (``{policy: ow|owr, checkpoint: path|null,
 shipped: prefix, train: [overrides]}``) is that learned target policy with that adversary: the given
 checkpoint for the victim it was trained for, else the shipped
-``pretrained:<shipped>_<map>`` for victim 0 and ``..._v<victim>`` for another one.
+``pretrained:<shipped>_<map>`` for victim 0 and ``..._v<victim>`` for another one; a cell of
+several victims (``victims: [0, 1]``) uses each victim's shipped adversary of that policy.
 """
 
 from __future__ import annotations
@@ -272,7 +273,8 @@ class Grid:
                 adversary = None
                 target = fields.get("target")
                 if isinstance(target, str) and target in adversaries:
-                    adversary = target
+                    several = isinstance(fields.get("victims"), (list, tuple)) and len(fields["victims"]) > 1
+                    adversary = None if several else target  # several victims: each one's shipped adversary
                     fields["target"] = adversaries[target].policy
                 for victim in victims:
                     for seed in seeds:
@@ -281,7 +283,8 @@ class Grid:
                             spec = AttackSpec.from_dict({**fields, "victim": victim, "seed": seed})
                         except ValueError as e:
                             raise ValueError(f"cell {key}: {e}") from None
-                        if spec.target in LEARNED_TARGETS and adversary is None and spec.adversary is None:
+                        if (spec.target in LEARNED_TARGETS and adversary is None and spec.adversary is None
+                                and spec.victims is None):
                             raise ValueError(f"cell {key}: target {spec.target!r} needs an adversary; name an entry "
                                              f"of the grid's adversaries {sorted(adversaries)} as its target")
                         cells.append(Cell(key, spec, episodes, adversary))

@@ -84,6 +84,24 @@ sections:
     axes:
       target: {values: [lw, owr]}
       cap: {values: "${linf_caps}", set: crafter_options.max_linf}
+  several_direct:             # direct control of the first k agents (0, 1: the Stalkers), each toward its own target
+    episodes: ${episodes}
+    spec: {threat: direct}
+    axes:
+      target: {values: [lw, owr]}  # owr: each victim's shipped OWR adversary
+      k:
+        "1": {victims: [0]}
+        "2": {victims: [0, 1]}
+        "3": {victims: [0, 1, 2]}
+        "4": {victims: [0, 1, 2, 3]}
+        "5": {victims: [0, 1, 2, 3, 4]}
+  several_djsma:              # white-box d-JSMA on both Stalkers
+    episodes: ${episodes_curve}
+    spec: {threat: perturb, crafter: djsma, victims: [0, 1],
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
   timing_direct:              # direct control by OWR on at most a fraction of each battle's steps
     episodes: ${episodes}
     spec: {threat: direct, target: owr}
@@ -151,6 +169,17 @@ report:
         - {header: mean L1, metric: mean_l1, format: num}
         - {header: mean L0, metric: mean_l0, format: num1}
         - {header: mean Linf, metric: mean_linf, format: num}
+    - title: "Several victims: the first k agents attacked every step, each toward its own target"
+      text: "Agents 0 and 1 are the Stalkers; OWR: each victim's own shipped adversary (trained alone, not jointly). d-JSMA rows: ${episodes_curve} battles, both Stalkers; L1 summed over the victims."
+      rows:
+        - {each: {section: several_direct, axis: [target, k]}, label: "direct {target}, k = {k}"}
+        - {each: {section: several_djsma, axis: target}, label: "d-JSMA + {target}, k = 2"}
+      columns:
+        - {header: win rate (95% CI), metric: win_rate, format: pct_ci}
+        - {header: reward, metric: mean_return, format: num}
+        - {header: reduction, metric: reduction, format: num}
+        - {header: every victim on target, metric: target_success_rate, format: pct}
+        - {header: mean L1 (all victims), metric: mean_l1, format: num}
     - title: "A budget of attacked steps: OWR on at most a fraction of each battle's steps"
       text: "gap: attack where the victim's Q-value gap over its legal actions is at least ${gap_threshold} (the strategically-timed rule); random: with probability the fraction; both never above the fraction of a battle's steps so far."
       rows:
