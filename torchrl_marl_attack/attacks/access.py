@@ -163,7 +163,7 @@ class QueryOracle:
         self.seed = seed
         self.reuse = int(reuse)
         self.queries = None  # [n] long, made at the first query (its device)
-        self._memo = None  # (first x, first q, last x, last q, have) per battle
+        self._have = None  # per battle: whether its first (clean) input was asked; see _remember_init
         self._jac = None  # the latest estimate per battle [n, A, D], its uses, and the one at the clean input
 
     def _count(self, index: torch.Tensor, k: int | torch.Tensor) -> None:
@@ -179,34 +179,35 @@ class QueryOracle:
         return self.generator
 
     # --------------------------------------------------------------- values
+    def _remember_init(self, x: torch.Tensor, q: torch.Tensor) -> None:
+        """Per battle: the first input asked (its clean one) and the last, with their answers."""
+        self._first_x = torch.zeros(self.n, x.shape[1], dtype=x.dtype, device=x.device)
+        self._first_q = torch.zeros(self.n, q.shape[1], dtype=q.dtype, device=q.device)
+        self._last_x, self._last_q = self._first_x.clone(), self._first_q.clone()
+        self._have = torch.zeros(self.n, dtype=torch.bool, device=x.device)
+
     @torch.no_grad()
     def __call__(self, x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
         """The victim's Q-values for ``x`` [M, D] in battles ``index`` [M] (detached)."""
         x = x.detach()
-        if self._memo is None:
+        if self._have is None:
             q = self.q_fn(x, index).detach()
             self._count(index, 1)
-            self._memo = [torch.zeros(self.n, x.shape[1], dtype=x.dtype, device=x.device),
-                          torch.zeros(self.n, q.shape[1], dtype=q.dtype, device=q.device), None, None,
-                          torch.zeros(self.n, dtype=torch.bool, device=x.device)]
-            m = self._memo
-            m[2], m[3] = m[0].clone(), m[1].clone()
-            m[0][index], m[1][index], m[2][index], m[3][index], m[4][index] = x, q, x, q, True
-            return q
-        first_x, first_q, last_x, last_q, have = self._memo
-        known = have[index]
-        is_first = known & (x == first_x[index]).all(-1)
-        is_last = known & (x == last_x[index]).all(-1) & ~is_first
-        q = torch.where(is_first[:, None], first_q[index], last_q[index])
-        miss = ~(is_first | is_last)
-        if miss.any():
-            rows, idx = miss.nonzero().squeeze(1), index[miss]
-            q[rows] = self.q_fn(x[rows], idx).detach()
-            self._count(idx, 1)
-            new = idx[~have[idx]]
-            fresh = rows[~have[idx]]
-            first_x[new], first_q[new], have[new] = x[fresh], q[fresh], True
-        last_x[index], last_q[index] = x, q
+            self._remember_init(x, q)
+            miss = torch.ones(x.shape[0], dtype=torch.bool, device=x.device)
+        else:
+            known = self._have[index]
+            is_first = known & (x == self._first_x[index]).all(-1)
+            is_last = known & (x == self._last_x[index]).all(-1) & ~is_first
+            q = torch.where(is_first[:, None], self._first_q[index], self._last_q[index])
+            miss = ~(is_first | is_last)
+            if miss.any():  # only what the attacker does not know yet is asked (and counted)
+                rows = miss.nonzero().squeeze(1)
+                q[rows] = self.q_fn(x[rows], index[rows]).detach()
+                self._count(index[rows], 1)
+        new = miss & ~self._have[index]
+        self._first_x[index[new]], self._first_q[index[new]], self._have[index[new]] = x[new], q[new], True
+        self._last_x[index], self._last_q[index] = x, q
         return q
 
     # --------------------------------------------------------------- gradients
@@ -267,7 +268,7 @@ class QueryOracle:
                    else torch.ones(D, dtype=torch.bool, device=x.device))
         if M == 0 or not allowed.any():
             return q, w @ full
-        at_clean = (x == self._memo[0][index]).all(-1)
+        at_clean = (x == self._first_x[index]).all(-1)
         use0 = at_clean & self._have0[index]
         use_cache = ~use0 & (self._age[index] < self.reuse)
         fresh = ~(use0 | use_cache)
