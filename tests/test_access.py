@@ -144,3 +144,20 @@ def test_a_surrogate_of_another_map_is_refused_before_any_battle(tmp_path):
     spec = AttackSpec("perturb", target="lw", crafter="jsma", access="transfer", access_options={"surrogate": str(team_3m)})
     with pytest.raises(ValueError, match="3m"):
         evaluate_attack(spec, "pretrained:qmix_2s3z", episodes=2, seed=0)
+
+
+def test_the_threats_grid_and_its_report_are_valid_as_shipped():
+    """recipes/config/threats.yaml: every cell an AttackSpec, every table's and figure's cell in the grid."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from torchrl_marl_attack.experiments import Grid, check_report, compose_config
+
+    cfg = compose_config(Path(__file__).resolve().parents[1] / "recipes" / "config", "threats",
+                         ["output_dir=unused", "surrogate=pretrained:qmix_2s3z"])
+    grid = Grid.from_dict(OmegaConf.to_container(cfg.grid, resolve=True), n_agents=5)
+    check_report(grid, grid.report)
+    several = grid.select("several_direct", target="owr", k="2")[0]
+    assert several.spec.victims == [0, 1] and several.adversary is None  # each victim's shipped OWR
+    assert {c.spec.access for c in grid.cells} == {"white_box", "queries", "transfer"}
