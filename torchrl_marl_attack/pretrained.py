@@ -31,7 +31,8 @@ __all__ = ["Team", "save_team", "load_team", "env_for_team", "load_pretrained", 
            "read_adversary_metadata", "read_checkpoint_metadata"]
 
 FORMAT = "torchrl_marl_attack.team/1"
-PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors"}  # the shipped teams
+PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors",  # the shipped teams
+              "qmix_2s3z_surrogate": "qmix_2s3z_surrogate.safetensors"}  # a replica for transfer attacks (seed 2)
 
 
 class CheckpointMismatchError(ValueError):
