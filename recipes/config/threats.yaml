@@ -26,6 +26,8 @@ fd_step: 0.01                # the probe size
 query_budgets: [40, 80, 120, 200, 400]  # the curve's per-step query caps (one SPSA estimate costs directions + 1)
 episodes_budget: 200         # battles per point of the L1 / L0 / Linf budget curves
 l1_caps: [2.0, 4.0, 8.33, 16.0, 30.0]    # per-step caps (8.33: the paper's mean L1 of d-JSMA+OWR); no cap: the white_box rows
+l1_caps_none: [2.0, 4.0, 8.33, 16.0, 30.0, null]  # JSMA and it-FGSM: the same caps and no cap (null)
+jsma_theta: 0.9              # the paper's largest fixed theta
 l0_caps: [2, 4, 8, 16]
 linf_caps: [0.25, 0.5, 1.0, 1.5]
 gap_threshold: 0.13          # the timed rule's Q-value gap: about the 75th percentile of the shipped victim's (benchmarks/victim_gaps.py: 0.127)

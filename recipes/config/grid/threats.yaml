@@ -68,6 +68,21 @@ sections:
     axes:
       target: {values: [lw, owr]}
       cap: {values: "${l1_caps}", set: crafter_options.max_l1}
+  budget_l1_jsma:             # JSMA (fixed theta) and it-FGSM under the same L1 caps
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: jsma,
+           crafter_options: {theta: "${jsma_theta}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${l1_caps_none}", set: crafter_options.max_l1}
+  budget_l1_itfgsm:
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: itfgsm,
+           crafter_options: {epsilon: "${itfgsm_epsilon}", step_size: "${itfgsm_step}", on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${l1_caps_none}", set: crafter_options.max_l1}
   budget_l0:
     episodes: ${episodes_budget}
     spec: {threat: perturb, crafter: djsma,
@@ -157,10 +172,12 @@ report:
         - {header: most in one step, metric: max_queries, format: num}
         - {header: queries per success, metric: queries_per_success, format: num}
         - {header: mean L1, metric: mean_l1, format: num}
-    - title: "Per-step budget curves: white-box d-JSMA under an L1, L0 or Linf cap"
+    - title: "Per-step budget curves: white-box d-JSMA, JSMA and it-FGSM under an L1, L0 or Linf cap"
       text: "${episodes_budget} battles per row; the uncapped d-JSMA rows are the first table's (${episodes} battles)."
       rows:
         - {each: {section: budget_l1, axis: [target, cap]}, label: "d-JSMA + {target}, L1 <= {cap}"}
+        - {each: {section: budget_l1_jsma, axis: [target, cap]}, label: "JSMA + {target}, L1 <= {cap}"}
+        - {each: {section: budget_l1_itfgsm, axis: [target, cap]}, label: "it-FGSM + {target}, L1 <= {cap}"}
         - {each: {section: budget_l0, axis: [target, cap]}, label: "d-JSMA + {target}, L0 <= {cap}"}
         - {each: {section: budget_linf, axis: [target, cap]}, label: "d-JSMA + {target}, Linf <= {cap}"}
       columns:
