@@ -15,6 +15,7 @@ import argparse
 import torch
 from torchrl.envs.utils import step_mdp
 
+from torchrl_marl_attack.attacks.timing import preference_gap
 from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.pretrained import env_for_team, load_team, read_metadata, resolve_team_path
 
@@ -40,8 +41,7 @@ def main() -> None:
             td = policy(td)
             q, mask = td["agents", "action_value"][:, args.victim], td["agents", "action_mask"][:, args.victim]
             choice = (mask.sum(-1) > 1) & alive
-            gap = q.masked_fill(~mask, -torch.inf).amax(-1) - q.masked_fill(~mask, torch.inf).amin(-1)
-            gaps.append(gap[choice])
+            gaps.append(preference_gap(q, mask)[choice])
             td = play.step(td)
             alive &= ~td["next", "done"].reshape(-1)
             td = step_mdp(td)

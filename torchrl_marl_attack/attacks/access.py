@@ -40,7 +40,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 __all__ = ["ACCESS", "ACCESS_OPTIONS", "QueryOracle", "QueryAccess", "SurrogateTracker", "check_access_options",
-           "SURROGATE_HIDDEN_KEY"]
+           "load_surrogate", "SURROGATE_HIDDEN_KEY"]
 
 #: The attacker's access to the victim's network (see the module docstring).
 ACCESS = ("white_box", "queries", "transfer")
@@ -316,6 +316,18 @@ class QueryAccess:
             self.generator.manual_seed(self.options["seed"])
         return QueryOracle(self.victim_q(tensordict), n=tensordict.batch_size[0], feature_mask=self.feature_mask,
                            generator=self.generator, **self.options)
+
+
+def load_surrogate(surrogate: str, team, env, device="cpu"):
+    """The surrogate team of a transfer attack on ``team``: loaded with ``env`` (another map or size is
+    refused there), and refused unless its network has the team's architecture and sizes."""
+    from torchrl_marl_attack.pretrained import load_team, resolve_team_path
+
+    replica = load_team(resolve_team_path(surrogate), env=env, device=device)
+    if replica.qnet.config() != team.qnet.config():
+        raise ValueError(f"surrogate {surrogate!r} has network {replica.qnet.config()}, the team "
+                         f"{team.qnet.config()}: a replica must have the victim's architecture and sizes")
+    return replica
 
 
 class SurrogateTracker(TensorDictModuleBase):

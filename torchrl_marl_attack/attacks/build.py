@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from tensordict.nn import TensorDictSequential
 
-from torchrl_marl_attack.attacks.access import QueryAccess, SurrogateTracker
+from torchrl_marl_attack.attacks.access import QueryAccess, SurrogateTracker, load_surrogate
 from torchrl_marl_attack.attacks.observation import ObservationAttack
 from torchrl_marl_attack.attacks.several import SeveralVictimsAttack, SeveralVictimsOutcome
 from torchrl_marl_attack.attacks.targets import DirectControl
@@ -18,9 +18,7 @@ from torchrl_marl_attack.pretrained import (
     PRETRAINED_ADVERSARIES,
     load_adversary,
     load_pretrained_adversary,
-    load_team,
     resolve_adversary_path,
-    resolve_team_path,
     shipped_adversary_name,
 )
 
@@ -117,16 +115,11 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
     if spec.threat == "direct":
         if timing is None and len(victims) == 1:
             return make_direct_control_policy(team, targets[0])
-        if len(victims) == 1:
-            return TensorDictSequential(team_policy, targets[0], timing, DirectControl(victim)).to(device)
         pairs = [m for t in targets for m in (t, DirectControl(t.victim))]
         return TensorDictSequential(*first, *pairs).to(device)
     tracker = None
     if spec.access == "transfer":  # the crafter works on the surrogate, whose state follows what the victims saw
-        surrogate = load_team(resolve_team_path(spec.access_options["surrogate"]), env=env, device=device)
-        if surrogate.qnet.config() != team.qnet.config():
-            raise ValueError(f"surrogate {spec.access_options['surrogate']!r} has network {surrogate.qnet.config()}, "
-                             f"the team {team.qnet.config()}: a replica must have the victim's architecture and sizes")
+        surrogate = load_surrogate(spec.access_options["surrogate"], team, env, device=device)
         tracker = SurrogateTracker(surrogate.qnet, victim)
 
     def victim_q(v):
@@ -138,11 +131,8 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
         return white_box
 
     after = () if tracker is None else (tracker,)
-    if len(victims) == 1:
-        if timing is None:  # the 0.5 composition, module for module
-            attack = make_observation_attack_policy(team_policy, targets[0], crafter, victim_q(victim))
-        else:
-            attack = make_observation_attack_policy(team_policy, targets[0], crafter, victim_q(victim), timing=timing)
+    if len(victims) == 1:  # without timing: the 0.5 composition, module for module
+        attack = make_observation_attack_policy(team_policy, targets[0], crafter, victim_q(victim), timing=timing)
         return (TensorDictSequential(attack, *after) if after else attack).to(device)
     several = SeveralVictimsAttack(targets, [ObservationAttack(crafter, victim_q(v), victim=v) for v in victims])
     return TensorDictSequential(*first, several, team_policy, SeveralVictimsOutcome(victims), *after).to(device)

@@ -78,6 +78,15 @@ def _name(value, valid, what: str) -> str | None:
     return key
 
 
+def _options(value, what: str) -> dict:
+    """An options field as a dict (None: no options), or a ValueError naming it."""
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{what} must be a dict of option: value, got {value!r}")
+    return dict(value)
+
+
 def _plain(value):
     """Option values as plain data: tuples become lists (so a spec equals its JSON round trip)."""
     if isinstance(value, (list, tuple)):
@@ -187,10 +196,8 @@ class AttackSpec:
         if threat != "perturb" and crafter is not None:
             raise ValueError(f"crafter {crafter!r} given for threat model {threat!r}; a crafter needs "
                              f"threat model 'perturb'")
-        options = {} if self.crafter_options is None else self.crafter_options
-        if not isinstance(options, Mapping):
-            raise ValueError(f"crafter_options must be a dict of option: value, got {options!r}")
-        check_crafter_options(crafter, dict(options))
+        options = _options(self.crafter_options, "crafter_options")
+        check_crafter_options(crafter, options)
         set_("crafter_options", {k: _plain(v) for k, v in options.items() if v is not None})
         set_("adversary", self._checked_adversary(target))
         access = _name(self.access if self.access is not None else "white_box", ACCESS, "access")
@@ -198,10 +205,8 @@ class AttackSpec:
         if access != "white_box" and threat != "perturb":
             raise ValueError(f"access {access!r} is how a crafter reads the victim; it needs threat model 'perturb', "
                              f"not {threat!r}")
-        access_options = {} if self.access_options is None else self.access_options
-        if not isinstance(access_options, Mapping):
-            raise ValueError(f"access_options must be a dict of option: value, got {access_options!r}")
-        check_access_options(access, dict(access_options))
+        access_options = _options(self.access_options, "access_options")
+        check_access_options(access, access_options)
         if access == "transfer":
             self._check_surrogate(access_options.get("surrogate"))
         set_("access_options", {k: _plain(v) for k, v in access_options.items() if v is not None})
@@ -210,9 +215,7 @@ class AttackSpec:
         if timing != "every" and threat not in ("direct", "perturb"):
             raise ValueError(f"timing {timing!r} decides when an attack runs; threat model {threat!r} has none "
                              f"(use 'direct' or 'perturb')")
-        if self.timing_options is not None and not isinstance(self.timing_options, Mapping):
-            raise ValueError(f"timing_options must be a dict of option: value, got {self.timing_options!r}")
-        set_("timing_options", check_timing_options(timing, self.timing_options))
+        set_("timing_options", check_timing_options(timing, _options(self.timing_options, "timing_options")))
         if self.victims is not None:
             victims = check_victims(self.victims)
             if threat not in ("direct", "perturb"):

@@ -36,7 +36,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["TIMINGS", "TIMING_OPTIONS", "AttackTiming", "check_timing_options", "SCHEDULED_KEY"]
+__all__ = ["TIMINGS", "TIMING_OPTIONS", "AttackTiming", "check_timing_options", "preference_gap", "SCHEDULED_KEY"]
 
 #: ``every``: the paper's attacker (every step); ``gap``: the strategically-timed rule; ``random``: its baseline.
 TIMINGS = ("every", "gap", "random")
@@ -46,6 +46,11 @@ TIMING_OPTIONS = {"every": {}, "gap": {"fraction": None, "threshold": None}, "ra
 
 SCHEDULED_KEY = ("attack", "scheduled")
 _STEPS, _ATTACKED = ("attack", "timing_steps"), ("attack", "timing_attacked")
+
+
+def preference_gap(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Max minus min of Q-values ``q`` [..., n] over the legal actions ``mask`` [..., n] (the timed rule's signal)."""
+    return q.masked_fill(~mask, -torch.inf).amax(-1) - q.masked_fill(~mask, torch.inf).amin(-1)
 
 
 def check_timing_options(timing: str, options: Mapping | None) -> dict:
@@ -120,8 +125,7 @@ class AttackTiming(TensorDictModuleBase):
         allowed = (attacked + 1).double() <= self.fraction * (steps + 1).double() + 1e-9
         choice = mask.sum(-1) > 1  # a dead victim (no-op only) is never worth a step of budget
         if self.timing == "gap":
-            gap = q.masked_fill(~mask, -torch.inf).amax(-1) - q.masked_fill(~mask, torch.inf).amin(-1)
-            want = gap >= self.threshold
+            want = preference_gap(q, mask) >= self.threshold
         else:
             if self._generator is None or self._generator.device != device:
                 self._generator = torch.Generator(device=device)

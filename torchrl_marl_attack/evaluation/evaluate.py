@@ -210,8 +210,10 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
     while True:
         td = policy(td)
         if attacked_policy is None:
-            attacked_policy = ("attack", "attacked") in td.keys(True)
-            if ("attack", "scheduled") in td.keys(True):
+            keys = set(td.keys(True))
+            attacked_policy = ("attack", "attacked") in keys
+            optional = [k for k in OPTIONAL_ATTACK_METRICS if ("attack", k) in keys]
+            if ("attack", "scheduled") in keys:
                 scheduled = torch.zeros(n, dtype=torch.long, device=device)
         if scheduled is not None:
             scheduled += td.get(("attack", "scheduled")).reshape(n) & active
@@ -220,10 +222,10 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
             attacked = td.get(("attack", "attacked")).reshape(n) & active
             rows = attacked.nonzero().squeeze(1)
             steps.setdefault("battle", []).append(rows.cpu())
-            for k in ATTACK_METRICS[1:] + OPTIONAL_ATTACK_METRICS:
-                value = td.get(("attack", k), None)
-                if value is not None:
-                    steps.setdefault(k, []).append(value.reshape(n)[rows].cpu())
+            for k in ATTACK_METRICS[1:]:
+                steps.setdefault(k, []).append(td.get(("attack", k)).reshape(n)[rows].cpu())
+            for k in optional:
+                steps.setdefault(k, []).append(td.get(("attack", k)).reshape(n)[rows].cpu())
         td = env.step(td)
         nxt = td.get("next")
         returns += nxt.get("reward").reshape(n) * active

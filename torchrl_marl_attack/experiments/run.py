@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from torchrl_marl_attack.attacks import make_crafter
+from torchrl_marl_attack.attacks.access import load_surrogate
 from torchrl_marl_attack.attacks.spec import AttackSpec
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
 from torchrl_marl_attack.envs.tasks import observation_bounds
@@ -203,7 +204,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
 
     # ---- every check before the first battle: team, adversaries (map, sizes, victim), crafters
     env = env_for_team(meta, num_envs=1)
-    load_team(team_path, env=env)
+    team_net = load_team(team_path, env=env)
     paths, not_run, loaded = {}, {}, {}
     for cell in grid.cells:
         path, why = _resolve_adversary(grid, cell, map_name, overrides)
@@ -219,10 +220,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
         if cell.spec.crafter is not None:
             make_crafter(cell.spec.crafter, layout=env.layout, bounds=observation_bounds(env), **cell.spec.crafter_options)
         if cell.spec.access == "transfer":  # a surrogate of another map or size: refused before any battle
-            surrogate = load_team(resolve_team_path(cell.spec.access_options["surrogate"]), env=env)
-            if surrogate.qnet.config() != load_team(team_path, env=env).qnet.config():
-                raise ValueError(f"cell {cell.key}: surrogate {cell.spec.access_options['surrogate']!r} has network "
-                                 f"{surrogate.qnet.config()}, unlike the team's")
+            load_surrogate(cell.spec.access_options["surrogate"], team_net, env)
     adversary_paths = {(c.adversary, c.key.victim): paths[c.key] for c in grid.cells
                        if c.adversary is not None and c.key in paths}
 
