@@ -61,6 +61,7 @@ logger:
   exp_name: adversary
 output_dir: outputs/train_adversary/lambda${lambda_}_victim${victim}_seed${seed}
 resume: true
+init_from: null               # warm start from an adversary checkpoint (same victim, state use and network)
 checkpoint_interval: 25000
 
 # Hydra writes nothing of its own: no run folder, no .hydra/, no log file (logs go to the console),

@@ -39,6 +39,13 @@ class RecurrentQMixerLoss(TD0LossModule):
     and with ``double_q=True`` the action is chosen by the online network and
     valued by the target network (pymarl's default).
 
+    Adversarial training (:mod:`torchrl_marl_attack.defences`): where the batch has
+    ``("attack", "forced")`` ([B, T, A] bool, an agent whose action an attacker chose),
+    a forced agent's next-step value is its target Q at the action it actually took at
+    t+1 (the attacker's), not at its own greedy one: the team cannot count on the
+    compromised agent to act well. At an episode's last step, where t+1 has no action,
+    the greedy one stands (its value is multiplied by ``1 - terminated`` anyway).
+
     Args:
         local_value_network: the shared :class:`AgentQNetwork`.
         mixer_network: a TensorDict module around TorchRL's ``QMixer`` or
@@ -88,6 +95,7 @@ class RecurrentQMixerLoss(TD0LossModule):
             reward: team reward (under ``"next"``). Default ``"reward"``.
             terminated: termination flag (under ``"next"``). Default ``"terminated"``.
             mask: valid (non-padding) steps. Default ``("collector", "mask")``.
+            forced: optional, agents whose action an attacker chose. Default ``("attack", "forced")``.
         """
 
         observation: NestedKey = ("agents", "observation")
@@ -97,6 +105,7 @@ class RecurrentQMixerLoss(TD0LossModule):
         reward: NestedKey = "reward"
         terminated: NestedKey = "terminated"
         mask: NestedKey = ("collector", "mask")
+        forced: NestedKey = ("attack", "forced")
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -163,11 +172,14 @@ class RecurrentQMixerLoss(TD0LossModule):
             target_params = self.target_local_value_network_params if self.delay_value else self.local_value_network_params
             target_mixer = self.target_mixer_network_params if self.delay_value else self.mixer_network_params
             q_next_target = self._q_unroll(target_params, obs_all)[:, 1:]  # [B, T, A, n]
-            if self.double_q:
-                best = q_all[:, 1:].detach().masked_fill(~next_legal, -torch.inf).argmax(-1, keepdim=True)
-                q_next = q_next_target.gather(-1, best)
-            else:
-                q_next = q_next_target.masked_fill(~next_legal, -torch.inf).max(-1, keepdim=True).values
+            online = q_all[:, 1:].detach() if self.double_q else q_next_target  # who chooses the next action
+            best = online.masked_fill(~next_legal, -torch.inf).argmax(-1, keepdim=True)  # [B, T, A, 1]
+            forced = tensordict.get(k.forced, None)
+            if forced is not None:  # a compromised agent's next action is the attacker's, taken at t+1
+                taken = torch.cat([action[:, 1:], action[:, -1:]], dim=1).unsqueeze(-1)
+                known = torch.cat([forced[:, 1:] & (valid[:, 1:, None] > 0), torch.zeros_like(forced[:, :1])], dim=1)
+                best = torch.where(known.unsqueeze(-1), taken, best)
+            q_next = q_next_target.gather(-1, best)
             next_total = self._mix(target_mixer, q_next, tensordict.get(("next", k.state))).squeeze(-1)
             target = reward + self.gamma * (1.0 - terminated) * next_total
 

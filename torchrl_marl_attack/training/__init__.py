@@ -1,6 +1,8 @@
-"""Training loops: the QMIX team and the OW / OWR adversaries (the recipes' Hydra configs are their schema)."""
+"""Training loops: the QMIX team, the OW / OWR adversaries, and the robust team that alternates with them
+(the recipes' Hydra configs are their schema)."""
 
 from torchrl_marl_attack.training.adversary import train_adversary
+from torchrl_marl_attack.training.robust import train_robust_team
 from torchrl_marl_attack.training.team import train_team
 
-__all__ = ["train_team", "train_adversary"]
+__all__ = ["train_team", "train_adversary", "train_robust_team"]

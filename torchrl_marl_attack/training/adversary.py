@@ -41,8 +41,8 @@ from torchrl_marl_attack.attacks import TARGET_KEY, VICTIM_MASK_KEY, DirectContr
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.objectives import OWRLoss
-from torchrl_marl_attack.pretrained import (load_team, make_adversary_network, read_metadata, resolve_team_path,
-                                            save_adversary, trained_enemy_ai)
+from torchrl_marl_attack.pretrained import (load_adversary, load_team, make_adversary_network, read_metadata,
+                                            resolve_adversary_path, resolve_team_path, save_adversary, trained_enemy_ai)
 from torchrl_marl_attack.envs.torchrl_env import check_device
 from torchrl_marl_attack.seeding import seed_record
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
@@ -92,6 +92,14 @@ def train_adversary(cfg: DictConfig) -> dict:
     obs_dim, n_actions = base.layout.size, base.n_actions
     state_dim = base.observation_spec["state"].shape[-1] if cfg.get("use_state", False) else 0
     network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells, state_dim).to(device)
+    if cfg.get("init_from"):  # warm start (an ATLA phase continues the previous phase's adversary)
+        init = load_adversary(resolve_adversary_path(str(cfg.init_from)), env=base, device=device)
+        if (init.metadata["victim"], init.metadata.get("state_dim", 0), list(init.metadata["num_cells"])) != \
+                (cfg.victim, state_dim, list(cfg.network.num_cells)):
+            raise ValueError(f"init_from {cfg.init_from}: victim {init.metadata['victim']}, state_dim "
+                             f"{init.metadata.get('state_dim', 0)}, num_cells {init.metadata['num_cells']} != this "
+                             f"run's victim {cfg.victim}, state_dim {state_dim}, num_cells {list(cfg.network.num_cells)}")
+        network.load_state_dict(init.network.state_dict())
     value_module = TensorDictModule(network, in_keys=["observation"], out_keys=["action_value"])
     loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q,
                    regulariser=str(cfg.get("regulariser", "softmax")))
@@ -216,7 +224,7 @@ def train_adversary(cfg: DictConfig) -> dict:
             break
     bar.close()
     collector.shutdown()
+    save("final.safetensors", {"eval": last_summary})  # before last.pt, as in train_team
     checkpoint()
-    save("final.safetensors", {"eval": last_summary})
     print(f"done: {step} steps, {updates} updates; last evaluation: {last_summary}")
     return last_summary

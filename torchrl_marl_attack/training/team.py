@@ -41,7 +41,8 @@ from torchrl.objectives import HardUpdate, ValueEstimators
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
-from torchrl_marl_attack.data import EpisodeAssembler
+from torchrl_marl_attack.data import EPISODE_KEYS, EpisodeAssembler
+from torchrl_marl_attack.defences import FORCED_KEY, make_training_attack
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import AgentQNetwork, make_exploration, make_mixer, make_team_policy, team_env
 from torchrl_marl_attack.objectives import RecurrentQMixerLoss
@@ -97,12 +98,22 @@ def train_team(cfg: DictConfig) -> dict:
     policy = make_team_policy(qnet)
     exploration = make_exploration(env, cfg.exploration.eps_start, cfg.exploration.eps_end, cfg.exploration.anneal_steps)
     explore_policy = TensorDictSequential(policy, exploration)
+    # adversarial training (defences): every agent a potential adversary, after the exploration
+    adversarial = cfg.get("adversarial")
+    training_attack = eval_attack = None
+    if adversarial is not None:
+        training_attack = make_training_attack(adversarial, base, seed=cfg.seed, device=device)
+        eval_attack = make_training_attack(adversarial, base, seed=cfg.seed + 1, device=device, p=1.0)
+        explore_policy = TensorDictSequential(policy, exploration, training_attack)
 
     # in-run evaluations (which choose best.safetensors) draw from their own stream, never
     # from the training battles nor from those that selection and reports use
     eval_env = team_env(make(cfg.eval.episodes, "eval"), qnet)
     has_win = base.task.has_win
     score = "win_rate" if has_win else "mean_return"  # what best.safetensors is chosen on
+    if adversarial is not None and adversarial.get("select_on", "mean") not in ("clean", "mean"):
+        raise ValueError(f"adversarial.select_on={adversarial.select_on!r}; choose 'clean' (the clean score) or "
+                         "'mean' (the mean of the clean and the attacked scores)")
 
     # ---- resume
     step, updates, episodes_seen, best = 0, 0, 0, -float("inf")  # best: the best in-run score so far
@@ -130,7 +141,8 @@ def train_team(cfg: DictConfig) -> dict:
                           auto_register_policy_transforms=False)  # team_env already has them
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer.episodes, device=device),
                                     sampler=RandomSampler(), batch_size=cfg.buffer.batch_episodes)
-    assembler = EpisodeAssembler(cfg.env.num_envs, base.map.episode_limit)
+    assembler = EpisodeAssembler(cfg.env.num_envs, base.map.episode_limit,
+                                 keys=None if training_attack is None else EPISODE_KEYS + [FORCED_KEY])
     out.mkdir(parents=True, exist_ok=True)
     logger = get_logger(cfg.logger.backend, logger_name=str(out), experiment_name=cfg.logger.exp_name)
 
@@ -150,7 +162,7 @@ def train_team(cfg: DictConfig) -> dict:
     wall_offset = history[-1]["wall_s"] if history else 0.0  # wall time before a resume
     next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
     next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
-    latest = history[-1][score] if history else float("nan")
+    latest = history[-1].get("selection_score", history[-1][score]) if history else float("nan")
     bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True,
                desc=f"{base.map.name} {cfg.mixer.kind}")
     pending_updates = 0.0
@@ -192,8 +204,15 @@ def train_team(cfg: DictConfig) -> dict:
             next_eval += cfg.eval.interval
             summary = evaluate(eval_env, policy).summary()
             summary.update(step=step, wall_s=wall_offset + time.perf_counter() - start)
-            history.append(summary)
             latest = summary[score]
+            if eval_attack is not None:  # more eval-stream battles, an agent under attack in each
+                attacked = evaluate(eval_env, TensorDictSequential(policy, eval_attack)).summary()
+                summary[f"attacked_{score}"] = attacked[score]
+                logger.log_scalar(f"eval/attacked_{score}", attacked[score], step=step)
+                if adversarial.get("select_on", "mean") == "mean":
+                    latest = (summary[score] + attacked[score]) / 2
+                summary["selection_score"] = latest
+            history.append(summary)
             for k in ("win_rate", "mean_return", "mean_length"):
                 if k in summary:
                     logger.log_scalar(f"eval/{k}", summary[k], step=step)
@@ -213,7 +232,8 @@ def train_team(cfg: DictConfig) -> dict:
             break
     bar.close()
     collector.shutdown()
-    save_checkpoint()
+    # final before last.pt: a kill between them leaves a finished run that a resume reports as finished
     save_team_file("final.safetensors", {"eval": history[-1] if history else {}})
+    save_checkpoint()
     print(f"done: {step} steps, {episodes_seen} episodes, {updates} updates; last evaluation: {history[-1] if history else None}")
     return history[-1] if history else {}
