@@ -2,9 +2,23 @@
 
 * :mod:`~torchrl_marl_attack.defences.training_attack`: adversarial team training, every agent
   a potential adversary (used by :func:`~torchrl_marl_attack.training.train_team` through its
-  ``adversarial`` config and by :func:`~torchrl_marl_attack.training.train_robust_team`).
+  ``adversarial`` config and by :func:`~torchrl_marl_attack.training.train_robust_team`);
+* :mod:`~torchrl_marl_attack.defences.detector`: a centralised monitor that predicts each
+  agent's action from the state and flags the agent whose behaviour departs from it, with the
+  detector-aware attacker it must also be measured against.
 """
 
+from torchrl_marl_attack.defences.detector import (
+    BehaviourDetector,
+    BehaviourModel,
+    DetectorAwareTarget,
+    calibrate_detector,
+    evaluate_detector,
+    load_detector,
+    roc_auc,
+    save_detector,
+    train_detector,
+)
 from torchrl_marl_attack.defences.training_attack import (
     FORCED_KEY,
     TRAINING_ATTACKS,
@@ -13,4 +27,5 @@ from torchrl_marl_attack.defences.training_attack import (
     make_training_attack,
 )
 
-__all__ = ["FORCED_KEY", "TRAINING_ATTACKS", "TrainingAttack", "check_training_attack", "make_training_attack"]
+__all__ = ["BehaviourDetector", "BehaviourModel", "DetectorAwareTarget", "calibrate_detector", "evaluate_detector",
+           "load_detector", "roc_auc", "save_detector", "train_detector", "FORCED_KEY", "TRAINING_ATTACKS", "TrainingAttack", "check_training_attack", "make_training_attack"]

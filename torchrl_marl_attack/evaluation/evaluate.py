@@ -47,6 +47,9 @@ class EvaluationResult:
             ``iterations``, each [S]; empty for clean runs.
         scheduled: for a timed attack (:mod:`~torchrl_marl_attack.attacks.timing`), the steps
             of each battle the timing chose to attack, [N]; None otherwise.
+        records: the entries asked for with ``evaluate(..., record=[key, ...])``, each
+            [N, T, ...] over the battles' steps (after the policy, before the env step; steps
+            past a battle's end, ``t >= lengths``, are zero), for example a detector's scores.
     """
 
     returns: torch.Tensor
@@ -56,6 +59,7 @@ class EvaluationResult:
     attack: dict = field(default_factory=dict)
     survived: torch.Tensor | None = None
     scheduled: torch.Tensor | None = None
+    records: dict = field(default_factory=dict)
 
     @property
     def episodes(self) -> int:
@@ -140,6 +144,7 @@ def evaluate(
     episodes: int | None = None,
     exploration: ExplorationType = ExplorationType.DETERMINISTIC,
     progress: bool = False,
+    record=(),
 ) -> EvaluationResult:
     """Plays ``episodes`` battles (default: one per parallel env) and collects outcomes.
 
@@ -155,6 +160,7 @@ def evaluate(
         episodes: number of battles; default ``env.batch_size[0]``.
         exploration: TorchRL exploration type while playing (greedy by default).
         progress: show a tqdm progress bar over rounds.
+        record: TensorDict keys to keep at every step of every battle (``EvaluationResult.records``).
 
     Example:
         >>> from torchrl_marl_attack import make_env
@@ -179,19 +185,26 @@ def evaluate(
         iterator = tqdm(iterator, desc="evaluating", unit="round")
     with set_exploration_type(exploration):
         for _ in iterator:
-            chunks.append(_play_round(env, policy))
+            chunks.append(_play_round(env, policy, record))
     # the last round may play more battles than asked: keep the first ``episodes``
-    cat = {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0] if k != "attack" and chunks[0][k] is not None}
+    cat = {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0]
+           if k not in ("attack", "records") and chunks[0][k] is not None}
+    records = {}
+    for key in chunks[0]["records"]:  # rounds end at different steps: pad to the longest
+        parts = [c["records"][key] for c in chunks]
+        longest = max(p.shape[1] for p in parts)
+        records[key] = torch.cat([torch.nn.functional.pad(p, (0, 0) * (p.ndim - 2) + (0, longest - p.shape[1]))
+                                  for p in parts])[:episodes]
     attack = {}
     if chunks[0]["attack"]:
         keep = [c["attack"]["battle"] + i * n_envs < episodes for i, c in enumerate(chunks)]
         attack = {k: torch.cat([c["attack"][k][m] for c, m in zip(chunks, keep)])
                   for k in chunks[0]["attack"] if k != "battle"}
     return EvaluationResult(returns=cat["returns"], won=cat.get("won"), lengths=cat["lengths"], truncated=cat.get("truncated"),
-                            attack=attack, survived=cat.get("survived"), scheduled=cat.get("scheduled"))
+                            attack=attack, survived=cat.get("survived"), scheduled=cat.get("scheduled"), records=records)
 
 
-def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
+def _play_round(env: EnvBase, policy, record=()) -> dict[str, torch.Tensor]:
     n = env.batch_size[0]
     device = env.device
     returns = torch.zeros(n, device=device)
@@ -207,8 +220,12 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
     td: TensorDictBase = env.reset()
     attacked_policy = None  # whether the policy writes attack entries, known after its first call
     scheduled = None  # a timed attack's attacked steps per battle
+    records = {key: [] for key in record}
     while True:
         td = policy(td)
+        for key, seen in records.items():  # zero once a battle has ended
+            value = td.get(key)
+            seen.append((value * active.reshape(n, *([1] * (value.ndim - 1))).to(value.dtype)).cpu())
         if attacked_policy is None:
             keys = set(td.keys(True))
             attacked_policy = ("attack", "attacked") in keys
@@ -249,7 +266,8 @@ def _play_round(env: EnvBase, policy) -> dict[str, torch.Tensor]:
         td = step_mdp(td)
     out = {"returns": returns.cpu(), "won": won.cpu() if has_win else None, "lengths": lengths.cpu(),
            "truncated": truncated.cpu() if has_truncation else None,
-           "attack": {k: torch.cat(v) for k, v in steps.items()}}
+           "attack": {k: torch.cat(v) for k, v in steps.items()},
+           "records": {k: torch.stack(v, dim=1) for k, v in records.items()}}
     if survived is not None:
         out["survived"] = survived.cpu()
     if scheduled is not None:
