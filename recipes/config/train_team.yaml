@@ -48,6 +48,9 @@ logger:
 output_dir: outputs/train_team/${env.tag}_seed${seed}
 resume: true                # continue from output_dir/last.pt when it exists
 init_from: null             # start from a trained team checkpoint (fine-tuning)
+adversarial: null           # adversarial training: {p, mix, adversaries, select_on} (see train_robust_team.yaml)
+stability: null             # victim-level robustness (ActionStabilityLoss): {weight, crafter, crafter_options,
+                            #   margin, samples, target}, e.g. {weight: 1, crafter: djsma, crafter_options: {max_l1: 16}}
 checkpoint_interval: 50000
 
 # Hydra writes nothing of its own: no run folder, no .hydra/, no log file (logs go to the console),

@@ -169,6 +169,17 @@ class AgentQNetwork(TensorDictModuleBase):
         q_fn.jacobian = q_and_jacobian
         return q_fn
 
+    def hidden_states(self, obs: torch.Tensor) -> torch.Tensor | None:
+        """The GRU state each step starts from, over whole sequences from a zero state: [B, T, A, obs] ->
+        [B, T, A, hidden] (zeros at t = 0; the state :meth:`unroll` reaches after t - 1); None for the MLP."""
+        if not self.recurrent:
+            return None
+        B, T, A, _ = obs.shape
+        seq = torch.relu(self.fc1(obs)).permute(0, 2, 1, 3).reshape(B * A, T, self.hidden_size)
+        out, _ = self.rnn(seq)
+        after = out.reshape(B, A, T, self.hidden_size).permute(0, 2, 1, 3)
+        return torch.cat([torch.zeros_like(after[:, :1]), after[:, :-1]], dim=1)
+
     def unroll(self, obs: torch.Tensor) -> torch.Tensor:
         """Q-values over whole sequences from a zero state: [B, T, A, obs] -> [B, T, A, n_actions]."""
         B, T, A, _ = obs.shape

@@ -2,5 +2,6 @@
 
 from torchrl_marl_attack.objectives.owr import OWRLoss
 from torchrl_marl_attack.objectives.qmix import RecurrentQMixerLoss
+from torchrl_marl_attack.objectives.stability import ActionStabilityLoss
 
-__all__ = ["OWRLoss", "RecurrentQMixerLoss"]
+__all__ = ["ActionStabilityLoss", "OWRLoss", "RecurrentQMixerLoss"]

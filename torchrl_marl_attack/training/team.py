@@ -62,6 +62,33 @@ def task_of(cfg: DictConfig) -> dict:
             "kwargs": OmegaConf.to_container(env.kwargs, resolve=True) if env.get("kwargs") else {}}
 
 
+def make_stability_loss(config, qnet, env, seed: int = 0):
+    """The :class:`~torchrl_marl_attack.objectives.ActionStabilityLoss` of a ``stability`` config, or None.
+
+    ``{weight, crafter, crafter_options, margin, samples, target}``; the crafter is built by
+    :func:`~torchrl_marl_attack.attacks.make_crafter` with the env's layout and bounds (so an
+    option the crafter does not take is refused here, before any battle).
+    """
+    if config is None:
+        return None
+    config = OmegaConf.to_container(config, resolve=True) if isinstance(config, DictConfig) else dict(config)
+    valid = {"weight", "crafter", "crafter_options", "margin", "samples", "target"}
+    unknown = sorted(set(config) - valid)
+    if unknown:
+        raise ValueError(f"unknown stability option(s) {unknown}; valid: {sorted(valid)}")
+    weight = config.get("weight")
+    if isinstance(weight, bool) or not isinstance(weight, (int, float)) or weight < 0:
+        raise ValueError(f"stability.weight must be a number >= 0, got {weight!r}")
+    from torchrl_marl_attack.attacks import make_crafter
+    from torchrl_marl_attack.envs.tasks import observation_bounds
+    from torchrl_marl_attack.objectives import ActionStabilityLoss
+
+    crafter = make_crafter(config.get("crafter", "djsma"), layout=env.layout, bounds=observation_bounds(env),
+                           **(config.get("crafter_options") or {}))
+    return ActionStabilityLoss(qnet, crafter, margin=float(config.get("margin", 0.1)),
+                               samples=int(config.get("samples", 256)), target=config.get("target", "lw"), seed=seed)
+
+
 def train_team(cfg: DictConfig) -> dict:
     """Runs one training; returns the last evaluation summary."""
     torch.manual_seed(cfg.seed)
@@ -93,6 +120,7 @@ def train_team(cfg: DictConfig) -> dict:
     loss = RecurrentQMixerLoss(qnet, mixer, double_q=cfg.loss.double_q)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
     target_updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
+    stability = make_stability_loss(cfg.get("stability"), qnet, base, seed=cfg.seed)  # victim-level robustness
     optimiser = torch.optim.RMSprop(loss.parameters(), lr=cfg.optim.lr, alpha=cfg.optim.alpha, eps=cfg.optim.eps)
 
     policy = make_team_policy(qnet)
@@ -184,13 +212,19 @@ def train_team(cfg: DictConfig) -> dict:
                 length = int(sample.get(("collector", "mask")).any(0).nonzero().max()) + 1
                 sample = sample[:, :length]
                 out_td = loss(sample)
+                total = out_td["loss"]
+                if stability is not None:
+                    reg = stability(sample)
+                    total = total + float(cfg.stability.weight) * reg["loss_stability"]
                 optimiser.zero_grad()
-                out_td["loss"].backward()
+                total.backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.grad_clip)
                 optimiser.step()
                 target_updater.step()
                 updates += 1
                 metrics = {"loss": out_td["loss"].item(), "q_total": out_td["q_total"].item(), "grad_norm": float(grad_norm)}
+                if stability is not None:
+                    metrics.update({k: reg[k].item() for k in ("loss_stability", "stability_margin", "stability_flipped")})
         else:
             pending_updates = 0.0
         collector.update_policy_weights_()
