@@ -10,11 +10,12 @@ structured keys (:class:`Grid`, :class:`CellKey`), its resumable run in-process 
 """
 
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
+from torchrl_marl_attack.experiments.compare import compare_runs
 from torchrl_marl_attack.experiments.config import compose_config
 from torchrl_marl_attack.experiments.grid import AdversaryRef, Cell, CellKey, Grid, select_sections
 from torchrl_marl_attack.experiments.report import check_claims, check_report, render_report, same_l1_comparison, write_report
 from torchrl_marl_attack.experiments.run import LAUNCHERS, GridResults, MissingCellError, missing_adversaries, run_grid, signature
 
-__all__ = ["compose_config", "evaluate_attack", "positive_int", "AdversaryRef", "Cell", "CellKey", "Grid", "GridResults",
+__all__ = ["compare_runs", "compose_config", "evaluate_attack", "positive_int", "AdversaryRef", "Cell", "CellKey", "Grid", "GridResults",
            "MissingCellError", "missing_adversaries", "select_sections", "run_grid", "signature", "LAUNCHERS", "render_report", "check_claims", "check_report",
            "same_l1_comparison", "write_report"]

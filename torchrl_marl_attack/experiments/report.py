@@ -165,7 +165,8 @@ def _expand_rows(ctx: _Ctx, rows, lookup: bool = True) -> list[dict]:
                 labels = dict(zip(axes, combo))
                 name = (row.get("labels") or {}).get(combo[0]) if len(axes) == 1 and "labels" in row else None
                 template = row.get("label", "{" + "}+{".join(axes) + "}")
-                label = name or template.format(**labels)
+                # an axis value of None (e.g. no budget cap) reads "none" in a row's label
+                label = name or template.format(**{a: "none" if v == "None" else v for a, v in labels.items()})
                 key, summary = ctx.cell({"section": section, **labels}) if lookup else (None, None)
                 paper = (row.get("paper") or {}).get(combo[0]) if isinstance(row.get("paper"), dict) else None
                 out.append({"label": label, "key": key, "summary": summary, "paper": paper,

@@ -1,0 +1,88 @@
+"""One table across several finished grids of the same cells: the "defence x attack" table.
+
+Each defended team has its own adaptive grid run (``recipes/robustness.py --config-name defences``: attacks
+built against it); :func:`compare_runs` puts their cells side by side, one row per cell of the first
+run (in grid order), one column per run, so that a defence is read against the undefended team
+on the same battles (same seed and stream) and the same attack settings::
+
+    from torchrl_marl_attack.experiments.compare import compare_runs
+    print(compare_runs({"undefended": "outputs/defences/undefended", "ATLA": "outputs/defences/atla"}))  # doctest: +SKIP
+
+A cell one run lacks is "not run" in its column, never a dropped row.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+__all__ = ["compare_runs"]
+
+
+def _cell_label(key: dict) -> str:
+    labels = ", ".join(f"{a} {'none' if v in (None, 'None') else v}" for a, v in key["labels"].items())
+    return key["section"] + (f" ({labels})" if labels else "")
+
+
+def _fmt(summary: dict | None, metric: str) -> str:
+    if summary is None or summary.get(metric) is None:
+        return "not run"
+    value = summary[metric]
+    ci = summary.get(f"{metric}_ci95")
+    if metric.endswith("_rate"):
+        return f"{100 * value:.1f}%" + (f" ({100 * ci[0]:.1f}-{100 * ci[1]:.1f})" if ci else "")
+    return f"{value:.2f}"
+
+
+def compare_runs(runs: dict, metric: str = "win_rate", title: str | None = None) -> str:
+    """A Markdown table of ``metric`` (default the win rate with its 95% interval) for every cell of ``runs``.
+
+    Args:
+        runs: ``{column label: output_dir of a finished grid}`` (each with its ``results.json``).
+        metric: a summary field of the cells.
+        title: a heading above the table.
+    """
+    if not runs:
+        raise ValueError("compare_runs needs at least one run {label: output_dir}")
+    loaded = {}
+    for label, path in runs.items():
+        file = Path(path) / "results.json"
+        if not file.exists():
+            raise FileNotFoundError(f"run {label!r}: no results.json in {path} (run its grid first)")
+        loaded[label] = {c["path"]: c for c in json.loads(file.read_text())["cells"]}
+    first = next(iter(loaded.values()))
+    lines = ([f"### {title}", ""] if title else []) + ["| cell | " + " | ".join(loaded) + " |",
+                                                       "|---|" + "---|" * len(loaded)]
+    for path, cell in first.items():
+        row = [_fmt(loaded[label].get(path, {}).get("summary"), metric) for label in loaded]
+        lines.append(f"| {_cell_label(cell['key'])} | " + " | ".join(row) + " |")
+    teams = {label: next(iter(cells.values())).get("summary", {}).get("checkpoint") for label, cells in loaded.items()}
+    lines += ["", "Teams: " + "; ".join(f"{label}: `{team}`" for label, team in teams.items())]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    """``python -m torchrl_marl_attack.experiments.compare LABEL=DIR ... [--out FILE] [--title T]``."""
+    import argparse
+
+    from torchrl_marl_attack.utils import atomic_write
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("runs", nargs="+", help="LABEL=OUTPUT_DIR of a finished grid, one per column")
+    parser.add_argument("--out", help="write the table there (Markdown) instead of printing it")
+    parser.add_argument("--title", default=None)
+    parser.add_argument("--metric", default="win_rate")
+    args = parser.parse_args(argv)
+    bad = [r for r in args.runs if "=" not in r]
+    if bad:
+        parser.error(f"runs must be LABEL=OUTPUT_DIR, got {bad}")
+    table = compare_runs(dict(r.split("=", 1) for r in args.runs), metric=args.metric, title=args.title)
+    if args.out:
+        atomic_write(args.out, lambda tmp: Path(tmp).write_text(table))
+    else:
+        print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
