@@ -23,7 +23,7 @@ def main(cfg: DictConfig) -> None:
     plain = OmegaConf.to_container(cfg, resolve=True)
     results = detector_study(plain["team"], plain["attacks"], plain["output_dir"], detector=plain["detector"],
                              train=plain["train"], calibrate=plain["calibrate"], evaluate=plain["evaluate"],
-                             aware=plain["aware"], device=plain["device"])
+                             aware=plain["aware"], mitigate=plain["mitigate"], device=plain["device"])
     for label, r in results["results"].items():
         print(f"{label:>20}: win {r['win_rate']:.1%}, flagged {r['flagged_rate']:.1%}"
               + (f", AUC {r['auc_attacked']:.4f}, victim named within {results['within']} steps "

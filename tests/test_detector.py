@@ -133,3 +133,24 @@ def test_training_s_whole_battle_unroll_is_the_step_by_step_prediction_of_the_ba
         steps.append(logits)
         prev = actions[:, t]
     assert torch.allclose(torch.stack(steps, 1), model.unroll(state, actions), atol=1e-6)
+
+
+def test_a_flagged_agent_acts_by_the_monitor_from_the_next_step_until_the_battle_ends():
+    from torchrl_marl_attack.defences import QuarantineMitigation
+
+    torch.manual_seed(0)
+    model = BehaviourModel(state_dim=4, n_agents=2, n_actions=3)
+    with torch.no_grad():  # the monitor expects action 2 from everyone
+        model.head.weight.zero_()
+        model.head.bias.copy_(torch.tensor([0.0, 0.0, 10.0]))
+    quarantine = QuarantineMitigation(BehaviourDetector(model, window=1, threshold=1.0))
+    td = quarantine(_td(1, 2, 3, 4, torch.tensor([[0, 2]]), True))  # agent 0 plays a surprising action
+    assert td["agents", "action"].tolist() == [[0, 2]]  # flagged now, overridden only from the next step
+    assert td["detector", "flag"].tolist() == [[True, False]]
+    nxt = step_mdp(td)
+    nxt.update(_td(1, 2, 3, 4, torch.tensor([[0, 2]]), False, seed=1))
+    td = quarantine(nxt)
+    assert td["agents", "action"].tolist() == [[2, 2]] and td["detector", "quarantined"].tolist() == [[True, False]]
+    nxt = step_mdp(td)
+    nxt.update(_td(1, 2, 3, 4, torch.tensor([[0, 2]]), True, seed=2))  # a new battle: trusted again
+    assert quarantine(nxt)["agents", "action"].tolist() == [[0, 2]]

@@ -20,7 +20,7 @@ calibrate:                  # calibrate_detector: the threshold, from clean batt
   episodes: 1000
   seed: 0
 evaluate:                   # evaluate_detector: clean and attacked battles of the report stream
-  episodes: 500
+  episodes: 300
   seed: 0
   within: 20                # "victim named within N steps"
 
@@ -33,7 +33,9 @@ aware:                      # the detector-aware attacker for these attacks: a l
                             # {margin: m} (spend (1 - m) of the window's budget; 0.02 by default, the most
                             # harmful) or {kappa: k} (a fixed per-step surprisal cap); null: the defaults
   direct_owr: [null, {margin: 0.3}, {margin: 0.5}, {margin: 0.7}]
-  djsma_owr: [null, {margin: 0.3}, {margin: 0.5}]
+  djsma_owr: [null, {margin: 0.5}]
+
+mitigate: true              # also play each observation attack with the team's quarantine of a flagged agent
 
 output_dir: outputs/detector/qmix_2s3z
 

@@ -12,6 +12,7 @@ from torchrl_marl_attack.defences.detector import (
     BehaviourDetector,
     BehaviourModel,
     DetectorAwareTarget,
+    QuarantineMitigation,
     calibrate_detector,
     evaluate_detector,
     load_detector,
@@ -27,5 +28,5 @@ from torchrl_marl_attack.defences.training_attack import (
     make_training_attack,
 )
 
-__all__ = ["BehaviourDetector", "BehaviourModel", "DetectorAwareTarget", "calibrate_detector", "evaluate_detector",
+__all__ = ["BehaviourDetector", "BehaviourModel", "DetectorAwareTarget", "QuarantineMitigation", "calibrate_detector", "evaluate_detector",
            "load_detector", "roc_auc", "save_detector", "train_detector", "FORCED_KEY", "TRAINING_ATTACKS", "TrainingAttack", "check_training_attack", "make_training_attack"]

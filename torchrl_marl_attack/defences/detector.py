@@ -50,7 +50,7 @@ from torch import nn
 from torchrl_marl_attack.attacks.targets import TargetPolicy
 from torchrl_marl_attack.utils import atomic_write
 
-__all__ = ["BehaviourModel", "BehaviourDetector", "DetectorAwareTarget", "train_detector", "calibrate_detector",
+__all__ = ["BehaviourModel", "BehaviourDetector", "DetectorAwareTarget", "QuarantineMitigation", "train_detector", "calibrate_detector",
            "save_detector", "load_detector", "evaluate_detector", "roc_auc", "SCORE_KEY", "FLAG_KEY"]
 
 DETECTOR_FORMAT = "torchrl_marl_attack.detector/1"
@@ -221,6 +221,44 @@ class DetectorAwareTarget(TargetPolicy):
         return torch.where(keep, target, fallback)
 
 
+class QuarantineMitigation(TensorDictModuleBase):
+    """The team's answer to a flag: from the step after an agent is flagged, its action is the monitor's.
+
+    Where a central controller computes the agents' actions and the attacker perturbs an agent's
+    *observation* (not its actuators), the team can stop trusting that agent's policy: a flagged
+    agent is quarantined for the rest of the battle and acts by the detector's most likely action
+    for it (what the clean team would do in this state, by the monitor's model). Against direct
+    control (the attacker owns the actuator) nothing can be overridden; this module does not apply.
+
+    Wraps the detector: place it after the (attacked) policy instead of the detector; it writes
+    the detector's entries and ``("detector", "quarantined")`` [B, A] (carried, cleared where ``"is_init"``).
+    """
+
+    def __init__(self, detector: BehaviourDetector):
+        super().__init__()
+        self.detector = detector
+        self.in_keys = [*detector.in_keys, ("detector", "quarantined")]
+        self.out_keys = [*detector.out_keys, detector.action_key, ("detector", "quarantined"),
+                         ("next", "detector", "quarantined")]
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.detector.action_key)
+        B, A = action.shape
+        held = tensordict.get(("detector", "quarantined"), None)
+        held = torch.zeros(B, A, dtype=torch.bool, device=action.device) if held is None else held
+        new = tensordict.get("is_init", None)
+        if new is not None:
+            held = held & ~new.reshape(B, 1)
+        if held.any():
+            monitor = self.detector.log_probs(tensordict).argmax(-1)
+            tensordict.set(self.detector.action_key, torch.where(held, monitor, action))
+        tensordict.set(("detector", "quarantined"), held)
+        self.detector(tensordict)
+        tensordict.set(("next", "detector", "quarantined"), held | tensordict.get(FLAG_KEY))
+        return tensordict
+
+
 def save_detector(path, detector: BehaviourDetector, *, map_name: str, team: str, extra: dict | None = None) -> None:
     """Writes the detector (weights, window, threshold, map, team) to ``path`` (safetensors), atomically."""
     meta = {"format": DETECTOR_FORMAT, "map": map_name, "team": team, "model": detector.model.config(),
@@ -375,7 +413,7 @@ def roc_curve(positive: torch.Tensor, negative: torch.Tensor, points: int = 101)
 
 def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes: int = 500, seed: int = 0,
                       stream: str = "report", parallel: int = 500, within: int = 20, device="cpu",
-                      aware: dict | None = None) -> dict:
+                      aware: dict | None = None, mitigate: bool = False, progress: bool = True) -> dict:
     """The detector against clean battles and each attack of ``attacks`` ({label: AttackSpec or dict}).
 
     Per label: the team's win rate; the share of battles flagged (false alarms on clean);
@@ -384,8 +422,9 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
     ``identified_within`` (first flag at a step < ``within`` and on the victim), the median
     step of the first flag. ``aware`` ({label: kappa or None}) adds, for those labels, the
     detector-aware attacker (:class:`DetectorAwareTarget` around the spec's target) as
-    ``<label>+aware``. The clean battles and every attack play the same battles (``seed`` of
-    ``stream``).
+    ``<label>+aware``. With ``mitigate``, every observation attack (and the clean team, for
+    its cost) is played again with :class:`QuarantineMitigation` as ``<label>+quarantine``. The
+    clean battles and every attack play the same battles (``seed`` of ``stream``).
     """
     from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
     from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy
@@ -431,12 +470,21 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
                     make_team_policy(loaded.qnet), target, crafter,
                     lambda td, v=spec.victim: loaded.qnet.agent_q_function(td, v))
             victims[name] = spec.victim
+    runs = [(label, policy, detector) for label, policy in policies.items()]
+    if mitigate:  # the team quarantines a flagged agent (observation attacks only: direct control owns the actuator)
+        quarantine = QuarantineMitigation(detector)
+        runs += [(f"{label}+quarantine", policies[label], quarantine) for label in policies
+                 if label == "clean" or specs.get(label.split("+")[0], AttackSpec("none")).threat == "perturb"]
+        victims.update({f"{label}+quarantine": victims[label] for label in policies})
     played = {}
-    for label, policy in policies.items():
+    for i, (label, policy, watch) in enumerate(runs):
         start = time.perf_counter()
-        result = evaluate(team_env(env if label == "clean" else battles(), loaded.qnet), TensorDictSequential(policy, detector), episodes=episodes,
-                          record=[SCORE_KEY, FLAG_KEY])
+        result = evaluate(team_env(env if label == "clean" else battles(), loaded.qnet), TensorDictSequential(policy, watch),
+                          episodes=episodes, record=[SCORE_KEY, FLAG_KEY])
         played[label] = (result, time.perf_counter() - start)
+        if progress:
+            print(f"detector [{i + 1}/{len(runs)}] {label}: win {float(result.won.float().mean()):.1%}, "
+                  f"{played[label][1]:.0f} s", flush=True)
     clean_battle, _ = _battle_scores(played["clean"][0].records[SCORE_KEY], played["clean"][0].lengths)
     rows = {}
     for label, (result, wall) in played.items():
@@ -464,4 +512,5 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
         rows[label] = row
     return {"detector": str(detector_path), "threshold": detector.threshold, "window": detector.window,
             "team": str(team), "episodes": episodes, "seed": seed, "stream": stream, "within": within,
-            "detector_meta": {k: v for k, v in meta.items() if k not in ("format",)}, "results": rows}
+            "mitigate": mitigate, "detector_meta": {k: v for k, v in meta.items() if k not in ("format",)},
+            "results": rows}

@@ -47,7 +47,9 @@ def render_detector_report(results: dict, goals: dict | None = None) -> str:
                      f"{r.get('median_first_flag_step', '-')} |")
     lines += ["", "`clean`'s battles flagged are the false alarms. `+aware`: the attacker who knows the detector "
               "(DetectorAwareTarget: lures the victim only into actions that keep its window's mean surprisal "
-              "under the threshold, spending the window's budget; or a fixed per-step cap kappa where given)."]
+              "under the threshold, spending the window's budget; or a fixed per-step cap kappa where given). "
+              "`+quarantine`: the team's mitigation, from the step after a flag the flagged agent acts by the "
+              "monitor's most likely action (observation attacks only: direct control owns the actuator)."]
     if goals:
         lines += ["", "## Goals", ""]
         lines += [f"- {g}" for g in goals]
@@ -76,7 +78,7 @@ def _roc_figure(results: dict, path: Path) -> None:
 
 def detector_study(team: str, attacks: dict, output_dir, *, detector: str | None = None, train: dict | None = None,
                    calibrate: dict | None = None, evaluate: dict | None = None, aware: dict | None = None,
-                   device="cpu") -> dict:
+                   mitigate: bool = False, device="cpu") -> dict:
     """Train + calibrate a detector for ``team`` (or load ``detector``), evaluate it, write the report.
 
     ``train`` / ``calibrate`` / ``evaluate`` are keyword arguments of :func:`train_detector`,
@@ -101,7 +103,8 @@ def detector_study(team: str, attacks: dict, output_dir, *, detector: str | None
         calibration = calibrate_detector(model, team, device=device, **(calibrate or {}))
         save_detector(path, model, map_name=env.map.name, team=str(team),
                       extra={"training": stats, "calibration": calibration})
-    results = evaluate_detector(str(path), team, specs, device=device, aware=aware, **(evaluate or {}))
+    results = evaluate_detector(str(path), team, specs, device=device, aware=aware, mitigate=mitigate,
+                                **(evaluate or {}))
     results["detector"] = str(path)
     atomic_json(results, out / "results.json")
     _roc_figure(results, out / "roc.png")
