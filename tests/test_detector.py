@@ -154,3 +154,14 @@ def test_a_flagged_agent_acts_by_the_monitor_from_the_next_step_until_the_battle
     nxt = step_mdp(td)
     nxt.update(_td(1, 2, 3, 4, torch.tensor([[0, 2]]), True, seed=2))  # a new battle: trusted again
     assert quarantine(nxt)["agents", "action"].tolist() == [[0, 2]]
+
+
+def test_the_shipped_detector_watches_the_shipped_team_and_no_other_map():
+    env = tma.make_env("2s3z", num_envs=1)
+    detector, meta = load_detector("pretrained:detector_2s3z", env=env)
+    assert meta["team"] == "pretrained:qmix_2s3z" and math.isfinite(detector.threshold)
+    assert meta["calibration"]["stream"] == "select" and meta["calibration"]["select_false_alarm_rate"] <= 0.05
+    with pytest.raises(ValueError, match="was trained on map '2s3z'"):
+        load_detector("pretrained:detector_2s3z", env=tma.make_env("3m", num_envs=1))
+    with pytest.raises(KeyError, match="unknown pretrained detector 'nope'"):
+        load_detector("pretrained:nope")

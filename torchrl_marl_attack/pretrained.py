@@ -28,11 +28,12 @@ from torchrl_marl_attack.utils import atomic_write
 __all__ = ["Team", "save_team", "load_team", "env_for_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
            "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path", "trained_enemy_ai",
            "resolve_adversary_path", "pretrained_adversary_path", "shipped_adversary_name", "PRETRAINED_ADVERSARIES", "read_metadata",
-           "read_adversary_metadata", "read_checkpoint_metadata"]
+           "read_adversary_metadata", "read_checkpoint_metadata", "PRETRAINED_DETECTORS", "resolve_detector_path"]
 
 FORMAT = "torchrl_marl_attack.team/1"
 PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors",  # the shipped teams
-              "qmix_2s3z_surrogate": "qmix_2s3z_surrogate.safetensors"}  # a replica for transfer attacks (seed 2)
+              "qmix_2s3z_surrogate": "qmix_2s3z_surrogate.safetensors",  # a replica for transfer attacks (seed 2)
+              "qmix_2s3z_robust": "qmix_2s3z_robust.safetensors"}  # adversarially trained (ATLA, defences)
 
 
 class CheckpointMismatchError(ValueError):
@@ -313,7 +314,8 @@ ADVERSARY_FORMAT = "torchrl_marl_attack.adversary/1"
 #: Zealots) are OWR for another victim (``<prefix>_<map>_v<victim>``, see :func:`shipped_adversary_name`).
 PRETRAINED_ADVERSARIES = {name: f"{name}.safetensors"
                           for name in ("ow_2s3z", "owr_2s3z", "ow_obs_2s3z", "owr_obs_2s3z", "owr_2s3z_v1",
-                                       "owr_2s3z_v2", "owr_2s3z_v3", "owr_2s3z_v4")}
+                                       "owr_2s3z_v2", "owr_2s3z_v3", "owr_2s3z_v4",
+                                       "owr_2s3z_robust")}  # OWR for victim 0, trained against qmix_2s3z_robust
 
 
 @dataclass
@@ -424,6 +426,16 @@ def pretrained_adversary_path(name: str) -> str:
 def resolve_adversary_path(spec: str) -> str:
     """``"pretrained:NAME"`` -> the shipped adversary's file; anything else must be an existing path."""
     return _resolve(spec, pretrained_adversary_path, "adversary", PRETRAINED_ADVERSARIES)
+
+
+#: Shipped detectors (:mod:`torchrl_marl_attack.defences.detector`): ``detector_2s3z`` watches ``qmix_2s3z``.
+PRETRAINED_DETECTORS = {"detector_2s3z": "detector_2s3z.safetensors"}
+
+
+def resolve_detector_path(spec: str) -> str:
+    """``"pretrained:NAME"`` -> the shipped detector's file; anything else must be an existing path."""
+    return _resolve(spec, lambda name: _shipped(name, PRETRAINED_DETECTORS, "detector"), "detector",
+                    PRETRAINED_DETECTORS)
 
 
 def load_pretrained_adversary(name: str = "owr_2s3z", env=None, device="cpu") -> Adversary:

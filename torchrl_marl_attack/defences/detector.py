@@ -268,7 +268,11 @@ def save_detector(path, detector: BehaviourDetector, *, map_name: str, team: str
 
 
 def load_detector(path, env=None, device="cpu") -> tuple[BehaviourDetector, dict]:
-    """The detector of ``path`` and its metadata; with ``env``, one made for another map or team is refused."""
+    """The detector of ``path`` (or ``pretrained:NAME``) and its metadata; with ``env``, one made for another
+    map or team is refused."""
+    from torchrl_marl_attack.pretrained import resolve_detector_path
+
+    path = resolve_detector_path(str(path))
     with safe_open(str(path), framework="pt") as f:
         raw = (f.metadata() or {}).get("detector")
     if raw is None:

@@ -38,7 +38,7 @@ sections:
 report:
   title: "Adaptive evaluation of a (defended) team: ${team}"
   intro:
-    - "Every attack is built against this team: d-JSMA and it-FGSM on its own network; OWR is ${adversary} (null: the shipped one, trained against the undefended team; a defended team's row uses an adversary trained against it, recipes/train_adversary.py team=<it>). Victim agent(s) ${victims}; ${episodes} battles for clean, absent and direct control, ${episodes_attack} for the observation attacks; 95% intervals."
+    - "Every attack is built against this team: d-JSMA and it-FGSM on its own network; OWR is the adversary named above (the config's adversary=, trained against this team by recipes/train_adversary.py team=<it>; unset, the shipped one, trained against the undefended team, which is adaptive only for the undefended team). Victim agent(s) ${victims}; ${episodes} battles for clean, absent and direct control, ${episodes_attack} for the observation attacks; 95% intervals."
   baseline: {section: clean}
   tables:
     - title: "Defended team x attack"
