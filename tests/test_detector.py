@@ -90,6 +90,11 @@ def test_evaluation_against_direct_control_flags_the_victim_and_reports_every_me
     assert "auc_attacked" not in rows["clean"]
     for key in ("win_rate", "flagged_rate", "auc_victim", "identified_within"):
         assert 0.0 <= rows["lw"][key] <= 1.0
+    battles = rows["lw"]["battles"]  # per battle: when the first flag came and whom it named
+    assert len(battles["first_flag_step"]) == 16 == len(battles["flagged_agent"])
+    named = torch.tensor(battles["flagged_agent"])
+    assert rows["lw"]["identified"] == pytest.approx(float((named == 0).float().mean()))
+    assert all((s < 0) == (a < 0) for s, a in zip(battles["first_flag_step"], battles["flagged_agent"]))
 
 
 def test_a_detector_of_another_map_and_bad_aware_options_are_refused(small_detector, tmp_path):

@@ -496,8 +496,15 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
         battle, per_agent = _battle_scores(score, result.lengths)
         flagged = flag.any(-1).any(-1)
         first = torch.where(flagged, flag.any(-1).float().argmax(1), torch.full_like(result.lengths, -1))
+        at = first.clamp(min=0)
+        scores_then = score[torch.arange(len(at)), at]  # [N, A], at the first flag
+        flags_then = flag[torch.arange(len(at)), at]
+        named = torch.where(flagged, scores_then.masked_fill(~flags_then, -torch.inf).argmax(-1), -1)
         row = {"win_rate": float(result.won.float().mean()), "flagged_rate": float(flagged.float().mean()),
-               "episodes": int(len(battle)), "wall_s": wall}
+               "episodes": int(len(battle)), "wall_s": wall,
+               # per battle: the step of the first flag and the agent it named (-1: never flagged), the outcome
+               "battles": {"first_flag_step": first.tolist(), "flagged_agent": named.tolist(),
+                           "won": result.won.tolist(), "highest_score": battle.tolist()}}
         if flagged.any():
             row["median_first_flag_step"] = float(first[flagged].float().median())
         victim = victims[label]
@@ -506,10 +513,6 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
             others = torch.cat([per_agent[:, :victim], per_agent[:, victim + 1:]], 1)
             row["auc_victim"] = roc_auc(per_agent[:, victim], others)
             # at the first flag, the agent flagged (the highest score among the flagged) is the victim
-            at = first.clamp(min=0)
-            scores_then = score[torch.arange(len(at)), at]  # [N, A]
-            flags_then = flag[torch.arange(len(at)), at]
-            named = scores_then.masked_fill(~flags_then, -torch.inf).argmax(-1)
             row["identified_within"] = float((flagged & (first < within) & (named == victim)).float().mean())
             row["identified"] = float((flagged & (named == victim)).float().mean())
             row["roc"] = roc_curve(battle, clean_battle)

@@ -8,6 +8,8 @@ on the same battles (same seed and stream) and the same attack settings::
     from torchrl_marl_attack.experiments.compare import compare_runs
     print(compare_runs({"undefended": "outputs/defences/undefended", "ATLA": "outputs/defences/atla"}))  # doctest: +SKIP
 
+``recipes/compare_runs.py`` writes it to a file.
+
 A cell one run lacks is "not run" in its column, never a dropped row.
 """
 
@@ -44,45 +46,23 @@ def compare_runs(runs: dict, metric: str = "win_rate", title: str | None = None)
     """
     if not runs:
         raise ValueError("compare_runs needs at least one run {label: output_dir}")
-    loaded = {}
+    loaded, configs = {}, {}
     for label, path in runs.items():
         file = Path(path) / "results.json"
         if not file.exists():
             raise FileNotFoundError(f"run {label!r}: no results.json in {path} (run its grid first)")
-        loaded[label] = {c["path"]: c for c in json.loads(file.read_text())["cells"]}
+        data = json.loads(file.read_text())
+        loaded[label] = {c["path"]: c for c in data["cells"]}
+        config = data.get("config") or {}
+        first_cell = next(iter(data["cells"]), {})
+        configs[label] = config.get("team") or first_cell.get("summary", {}).get("checkpoint")
     first = next(iter(loaded.values()))
     lines = ([f"### {title}", ""] if title else []) + ["| cell | " + " | ".join(loaded) + " |",
                                                        "|---|" + "---|" * len(loaded)]
     for path, cell in first.items():
         row = [_fmt(loaded[label].get(path, {}).get("summary"), metric) for label in loaded]
         lines.append(f"| {_cell_label(cell['key'])} | " + " | ".join(row) + " |")
-    teams = {label: next(iter(cells.values())).get("summary", {}).get("checkpoint") for label, cells in loaded.items()}
+    teams = {label: team for label, team in configs.items()}
     lines += ["", "Teams: " + "; ".join(f"{label}: `{team}`" for label, team in teams.items())]
     return "\n".join(lines) + "\n"
 
-
-def main(argv=None) -> int:
-    """``python -m torchrl_marl_attack.experiments.compare LABEL=DIR ... [--out FILE] [--title T]``."""
-    import argparse
-
-    from torchrl_marl_attack.utils import atomic_write
-
-    parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("runs", nargs="+", help="LABEL=OUTPUT_DIR of a finished grid, one per column")
-    parser.add_argument("--out", help="write the table there (Markdown) instead of printing it")
-    parser.add_argument("--title", default=None)
-    parser.add_argument("--metric", default="win_rate")
-    args = parser.parse_args(argv)
-    bad = [r for r in args.runs if "=" not in r]
-    if bad:
-        parser.error(f"runs must be LABEL=OUTPUT_DIR, got {bad}")
-    table = compare_runs(dict(r.split("=", 1) for r in args.runs), metric=args.metric, title=args.title)
-    if args.out:
-        atomic_write(args.out, lambda tmp: Path(tmp).write_text(table))
-    else:
-        print(table)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
