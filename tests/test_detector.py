@@ -107,6 +107,10 @@ def test_a_detector_of_another_map_and_bad_aware_options_are_refused(small_detec
     with pytest.raises(ValueError, match=r"aware names attacks \['owr'\] that are not in attacks \['lw'\]"):
         evaluate_detector(str(path), "pretrained:qmix_2s3z", {"lw": {"threat": "direct", "target": "lw"}},
                           episodes=4, aware={"owr": None})
+    with pytest.raises(ValueError, match="aware.lw: the detector-aware attacker wraps a one-victim"):
+        evaluate_detector(str(path), "pretrained:qmix_2s3z", {"lw": {"threat": "direct", "target": "lw",
+                                                                     "victims": [0, 1]}},
+                          episodes=4, aware={"lw": None})
     with pytest.raises(ValueError, match="window must be an integer >= 1, got 0"):
         BehaviourDetector(BehaviourModel(4, 2, 3), window=0)
 

@@ -457,6 +457,10 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
         victims[label] = spec.victim
     for label, variants in (aware or {}).items():
         spec = specs[label]
+        if spec.threat not in ("direct", "perturb") or spec.access != "white_box" or spec.victims or \
+                spec.timing != "every":
+            raise ValueError(f"aware.{label}: the detector-aware attacker wraps a one-victim, every-step, white-box "
+                             f"direct or perturb attack; {label} is {spec.to_dict()}")
         for options in variants if isinstance(variants, (list, tuple)) else [variants]:
             options = dict(options or {})
             unknown = sorted(set(options) - {"kappa", "margin"})
