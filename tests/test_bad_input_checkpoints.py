@@ -145,7 +145,7 @@ def test_checkpoint_doors(tmp_path, call, error, message):
 
 
 @pytest.mark.parametrize("name, victim, kwargs, message", [
-    ("worst", 0, {}, r"unknown target policy 'worst'; choose one of \['random', 'lw', 'qmix_worst', 'ow', 'owr'\]"),
+    ("worst", 0, {}, r"unknown target policy 'worst'; choose one of \['random', 'lw', 'qmix_worst', 'qmix_worst_joint', 'ow', 'owr'\]"),
     ("lw", 3, {}, "victim 3 is outside the team of 3"),
     ("lw", -1, {}, "victim must be an agent index >= 0, got -1"),
     ("ow", 0, {}, "needs a trained adversary checkpoint"),

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 import torchrl_marl_attack as tma
 from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
@@ -72,3 +73,58 @@ def test_a_victim_outside_the_team_is_refused_before_any_battle(battle):
     env, team = battle
     with pytest.raises(ValueError, match="outside the team of 5 agents"):
         build_attack_policy(AttackSpec("direct", target="lw", victims=[0, 7]), team, env)
+
+
+def _joint_td(B=6, A=4, n=5, S=7, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    q = torch.randn(B, A, n, generator=g)
+    mask = torch.rand(B, A, n, generator=g) < 0.7
+    mask[..., 0] = True
+    chosen = q.masked_fill(~mask, -torch.inf).amax(-1, keepdim=True)
+    return TensorDict({"agents": {"action_value": q, "chosen_action_value": chosen, "action_mask": mask},
+                       "state": torch.randn(B, S, generator=g)}, [B])
+
+
+def _q_total(mixer, td, victims, actions):
+    chosen = td["agents", "chosen_action_value"].clone()
+    for i, v in enumerate(victims):
+        chosen[:, v, 0] = td["agents", "action_value"][:, v].gather(-1, actions[:, i:i + 1]).squeeze(-1)
+    return mixer(chosen.contiguous(), td["state"]).reshape(-1)
+
+
+def test_the_joint_qmix_worst_is_the_lowest_q_total_over_every_legal_joint_action():
+    import itertools
+
+    from torchrl_marl_attack.attacks.several import JointQMixWorst
+    from torchrl_marl_attack.modules import make_mixer
+
+    torch.manual_seed(0)
+    mixer = make_mixer("qmix", n_agents=4, state_dim=7).module
+    td = _joint_td()
+    victims = [0, 2]
+    found = JointQMixWorst(mixer, victims)(td.clone())["attack", "joint_targets"]
+    mask = td["agents", "action_mask"]
+    assert mask[torch.arange(6), 0, found[:, 0]].all() and mask[torch.arange(6), 2, found[:, 1]].all()  # legal
+    with torch.no_grad():
+        for b in range(6):  # brute force, battle by battle
+            legal = [(x, y) for x, y in itertools.product(range(5), range(5)) if mask[b, 0, x] and mask[b, 2, y]]
+            totals = [_q_total(mixer, td[b:b + 1], victims, torch.tensor([pair]))[0] for pair in legal]
+            assert torch.isclose(_q_total(mixer, td[b:b + 1], victims, found[b:b + 1])[0], min(totals))
+        greedy = JointQMixWorst(mixer, victims, exact=False)(td.clone())["attack", "joint_targets"]
+        independent = torch.stack([td["agents", "action_value"][:, v].masked_fill(~mask[:, v], torch.inf).argmin(-1)
+                                   for v in victims], -1)  # not the mixer's: a weaker baseline
+        assert (_q_total(mixer, td, victims, found) <= _q_total(mixer, td, victims, greedy) + 1e-6).all()
+        assert (_q_total(mixer, td, victims, greedy) <= _q_total(mixer, td, victims, independent) + 1e-6).all()
+
+
+def test_joint_qmix_worst_plays_through_the_spec_and_is_qmix_worst_for_one_victim():
+    from torchrl_marl_attack.experiments import evaluate_attack
+
+    one = evaluate_attack(AttackSpec("direct", target="qmix_worst_joint"), "pretrained:qmix_2s3z", episodes=8,
+                          seed=0, threads=1)
+    ref = evaluate_attack(AttackSpec("direct", target="qmix_worst"), "pretrained:qmix_2s3z", episodes=8,
+                          seed=0, threads=1)
+    assert (one["win_rate"], one["mean_return"]) == (ref["win_rate"], ref["mean_return"])
+    two = evaluate_attack(AttackSpec("direct", target="qmix_worst_joint", victims=[0, 1]), "pretrained:qmix_2s3z",
+                          episodes=8, seed=0, threads=1)
+    assert two["mean_return"] < ref["mean_return"]  # two compromised Stalkers hurt more than one

@@ -6,7 +6,8 @@ from tensordict.nn import TensorDictSequential
 
 from torchrl_marl_attack.attacks.access import QueryAccess, SurrogateTracker, load_surrogate
 from torchrl_marl_attack.attacks.observation import ObservationAttack
-from torchrl_marl_attack.attacks.several import SeveralVictimsAttack, SeveralVictimsOutcome
+from torchrl_marl_attack.attacks.several import (JointQMixWorst, JointTargetView, SeveralVictimsAttack,
+                                                 SeveralVictimsOutcome)
 from torchrl_marl_attack.attacks.targets import DirectControl
 from torchrl_marl_attack.attacks.timing import AttackTiming
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
@@ -41,6 +42,9 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
       team is never evaluated under the name ``absent``;
     * ``direct``: :func:`~torchrl_marl_attack.attacks.make_direct_control_policy` with the
       target policy (the victim's action replaced by the target's);
+      with several victims and ``target="qmix_worst_joint"``, one
+      :class:`~torchrl_marl_attack.attacks.several.JointQMixWorst` picks the subset's joint
+      target (exact over the product of their actions while it is small);
     * ``perturb``: :func:`~torchrl_marl_attack.attacks.make_observation_attack_policy`
       with the crafter (built with ``env.layout``, for ``continuous_only``) and the
       victim's Q-function as ``spec.access`` allows
@@ -107,11 +111,17 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
     victims = spec.victims or [victim]
     for v in victims:
         check_victim(v, env.n_agents)
-    targets = [make_target_policy(spec.target, team, v, env.n_agents, adversary=_adversary(spec, env, v, device),
-                                  seed=spec.seed + i) for i, v in enumerate(victims)]
+    joint = None
+    if spec.target == "qmix_worst_joint" and len(victims) > 1:  # one joint target for the subset
+        joint = JointQMixWorst(team.mixer, victims)
+        targets = [JointTargetView(v, i, env.n_agents) for i, v in enumerate(victims)]
+    else:
+        targets = [make_target_policy(spec.target, team, v, env.n_agents, adversary=_adversary(spec, env, v, device),
+                                      seed=spec.seed + i) for i, v in enumerate(victims)]
     timing = None if spec.timing == "every" else AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
     team_policy = make_team_policy(team.qnet)
     first = (team_policy,) if timing is None else (team_policy, timing)
+    first = first if joint is None else (*first, joint)
     if spec.threat == "direct":
         if timing is None and len(victims) == 1:
             return make_direct_control_policy(team, targets[0])

@@ -19,7 +19,7 @@ __all__ = ["TARGET_POLICIES", "CRAFTERS", "CRAFTER_OPTIONS", "make_target_policy
            "make_crafter", "check_crafter_options"]
 
 #: Target-policy names accepted by :func:`make_target_policy` (and the recipes).
-TARGET_POLICIES = ("random", "lw", "qmix_worst", "ow", "owr")
+TARGET_POLICIES = ("random", "lw", "qmix_worst", "qmix_worst_joint", "ow", "owr")
 
 
 def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=None, seed: int | None = None) -> TargetPolicy:
@@ -41,7 +41,7 @@ def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=No
         return RandomTarget(victim, n_agents, seed=seed)
     if name == "lw":
         return LocalWorstTarget(victim, n_agents)
-    if name == "qmix_worst":
+    if name in ("qmix_worst", "qmix_worst_joint"):  # one victim: its joint action is its action
         return QMixWorstTarget(team.mixer, victim, n_agents)
     if adversary is None:
         raise ValueError(f"target policy {name!r} needs a trained adversary checkpoint")

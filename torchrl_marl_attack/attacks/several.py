@@ -30,7 +30,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_marl_attack.attacks.observation import ObservationAttack
 from torchrl_marl_attack.attacks.targets import TARGET_KEY, TargetPolicy
 
-__all__ = ["SeveralVictimsAttack", "SeveralVictimsOutcome", "check_victims"]
+__all__ = ["SeveralVictimsAttack", "SeveralVictimsOutcome", "check_victims", "JointQMixWorst", "JointTargetView",
+           "EXACT_JOINT_LIMIT"]
 
 _SUMMED = ("l0", "l1", "iterations", "queries")
 
@@ -113,3 +114,95 @@ class SeveralVictimsOutcome(TensorDictModuleBase):
         tensordict.set(("attack", "success"), attacked.any(-1) & (hit | ~attacked).all(-1))
         tensordict.set(("attack", "misclassified"), (attacked & changed).any(-1))
         return tensordict
+
+
+#: the largest joint action space :class:`JointQMixWorst` searches exhaustively; above it, coordinate descent
+EXACT_JOINT_LIMIT = 4096
+JOINT_KEY = ("attack", "joint_targets")
+
+
+class JointQMixWorst(TensorDictModuleBase):
+    """QMIX Worst over the joint action of several victims: the victims' actions of the lowest Q_total.
+
+    Every combination of the victims' legal actions is fed through the team's mixer with the
+    other agents' chosen Q-values and the state (exact, while the product of the victims'
+    action counts is at most :data:`EXACT_JOINT_LIMIT`, e.g. 11^3 = 1331 for three 2s3z
+    agents); above that, coordinate descent from each victim's own QMIX-worst action, one
+    victim at a time, until no victim's change lowers Q_total (at most ``sweeps`` rounds).
+    Writes ``("attack", "joint_targets")`` [B, k] (legal for every victim), read by a
+    :class:`JointTargetView` per victim. Place it after the team's clean pass.
+
+    Args:
+        mixer: the team's mixer.
+        victims: the attacked agents.
+        exact: None (default): exact under the limit; True / False force it.
+        sweeps: coordinate-descent rounds.
+    """
+
+    def __init__(self, mixer, victims: Sequence[int], exact: bool | None = None, sweeps: int = 3,
+                 group: str = "agents"):
+        super().__init__()
+        self.mixer = getattr(mixer, "module", mixer)
+        self.victims, self.exact, self.sweeps = check_victims(list(victims)), exact, int(sweeps)
+        self.value_key, self.chosen_key, self.mask_key = (group, "action_value"), (group, "chosen_action_value"), \
+            (group, "action_mask")
+        self.in_keys = [self.value_key, self.chosen_key, self.mask_key, "state"]
+        self.out_keys = [JOINT_KEY]
+
+    def _totals(self, chosen: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Q_total of candidate per-agent values ``chosen`` [B, C, A, 1] -> [B, C]."""
+        B, C = chosen.shape[:2]
+        state = state[:, None].expand(B, C, state.shape[-1]).contiguous()
+        out = self.mixer(chosen.contiguous(), state) if self.mixer.needs_state else self.mixer(chosen.contiguous())
+        return out.reshape(B, C)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        q = tensordict.get(self.value_key)  # [B, A, n]
+        base = tensordict.get(self.chosen_key)  # [B, A, 1]
+        state = tensordict.get("state")
+        mask = tensordict.get(self.mask_key, None)
+        mask = torch.ones_like(q, dtype=torch.bool) if mask is None else mask
+        B, A, n = q.shape
+        k = len(self.victims)
+        exact = (n ** k <= EXACT_JOINT_LIMIT) if self.exact is None else self.exact
+        v = torch.tensor(self.victims, device=q.device)
+        if exact:
+            combos = torch.cartesian_prod(*[torch.arange(n, device=q.device)] * k).reshape(-1, k)  # [C, k]
+            legal = mask[:, v].gather(-1, combos.T[None].expand(B, k, -1)).all(1)  # [B, C]
+            chosen = base[:, None].expand(B, len(combos), A, 1).clone()
+            chosen[:, :, v, 0] = q[:, v].gather(-1, combos.T[None].expand(B, k, -1)).transpose(1, 2)
+            best = self._totals(chosen, state).masked_fill(~legal, torch.inf).argmin(-1)
+            tensordict.set(JOINT_KEY, combos[best])
+            return tensordict
+        current = base.clone()
+        targets = torch.zeros(B, k, dtype=torch.long, device=q.device)
+        for i, a in enumerate(self.victims):  # start: each victim's own QMIX-worst action
+            cand = base[:, None].expand(B, n, A, 1).clone()
+            cand[:, :, a, 0] = q[:, a]
+            targets[:, i] = self._totals(cand, state).masked_fill(~mask[:, a], torch.inf).argmin(-1)
+        current[:, v, 0] = q[:, v].gather(-1, targets[..., None]).squeeze(-1)
+        for _ in range(self.sweeps):
+            changed = False
+            for i, a in enumerate(self.victims):
+                cand = current[:, None].expand(B, n, A, 1).clone()
+                cand[:, :, a, 0] = q[:, a]
+                pick = self._totals(cand, state).masked_fill(~mask[:, a], torch.inf).argmin(-1)
+                changed |= bool((pick != targets[:, i]).any())
+                targets[:, i] = pick
+                current[:, a, 0] = q[:, a].gather(-1, pick[:, None]).squeeze(-1)
+            if not changed:
+                break
+        tensordict.set(JOINT_KEY, targets)
+        return tensordict
+
+
+class JointTargetView(TargetPolicy):
+    """One victim's column of ``("attack", "joint_targets")``, as that victim's target policy."""
+
+    def __init__(self, victim: int, column: int, n_agents: int | None = None):
+        super().__init__(victim, n_agents)
+        self.column = int(column)
+        self.in_keys = [JOINT_KEY, ("agents", "action_mask")]
+
+    def choose(self, tensordict, mask):
+        return tensordict.get(JOINT_KEY)[:, self.column]

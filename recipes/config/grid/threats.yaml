@@ -103,7 +103,9 @@ sections:
     episodes: ${episodes}
     spec: {threat: direct}
     axes:
-      target: {values: [lw, owr]}  # owr: each victim's shipped OWR adversary
+      # owr: each victim's shipped OWR adversary; qmix_worst_joint: QMIX Worst over the subset's joint action
+      # (exact up to 4096 joint actions: k <= 3 here; coordinate descent above)
+      target: {values: [lw, owr, qmix_worst_joint]}
       k:
         "1": {victims: [0]}
         "2": {victims: [0, 1]}
@@ -116,7 +118,7 @@ sections:
            crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
                              on_failure: "${on_failure}"}}
     axes:
-      target: {values: [lw, owr]}
+      target: {values: [lw, owr, qmix_worst_joint]}
   timing_direct:              # direct control by OWR on at most a fraction of each battle's steps
     episodes: ${episodes}
     spec: {threat: direct, target: owr}
