@@ -117,7 +117,8 @@ class SeveralVictimsOutcome(TensorDictModuleBase):
 
 
 #: the largest joint action space :class:`JointQMixWorst` searches exhaustively; above it, coordinate descent
-EXACT_JOINT_LIMIT = 4096
+#: (the mixer's hypernetworks run once per combination and battle: 11^3 combinations of 500 battles is slow)
+EXACT_JOINT_LIMIT = 256
 JOINT_KEY = ("attack", "joint_targets")
 
 
@@ -126,11 +127,15 @@ class JointQMixWorst(TensorDictModuleBase):
 
     Every combination of the victims' legal actions is fed through the team's mixer with the
     other agents' chosen Q-values and the state (exact, while the product of the victims'
-    action counts is at most :data:`EXACT_JOINT_LIMIT`, e.g. 11^3 = 1331 for three 2s3z
-    agents); above that, coordinate descent from each victim's own QMIX-worst action, one
+    action counts is at most :data:`EXACT_JOINT_LIMIT`, e.g. 11^2 = 121 for two 2s3z agents:
+    every combination is a mixer call on the state, [B, C] of them); above that, coordinate descent from each victim's own QMIX-worst action, one
     victim at a time, until no victim's change lowers Q_total (at most ``sweeps`` rounds).
     Writes ``("attack", "joint_targets")`` [B, k] (legal for every victim), read by a
     :class:`JointTargetView` per victim. Place it after the team's clean pass.
+
+    Over a *monotonic* mixer (QMIX's, VDN's: Q_total never decreases in any agent's Q) the joint
+    minimum is every victim's own lowest-Q action, so this equals Local Worst per victim (the
+    threats report shows the same battles); it differs for mixers without that constraint.
 
     Args:
         mixer: the team's mixer.

@@ -104,7 +104,7 @@ sections:
     spec: {threat: direct}
     axes:
       # owr: each victim's shipped OWR adversary; qmix_worst_joint: QMIX Worst over the subset's joint action
-      # (exact up to 4096 joint actions: k <= 3 here; coordinate descent above)
+      # (exact up to 256 joint actions: k <= 2 here; coordinate descent above)
       target: {values: [lw, owr, qmix_worst_joint]}
       k:
         "1": {victims: [0]}
