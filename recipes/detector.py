@@ -1,7 +1,8 @@
 """The detector of the compromised agent: train, calibrate, evaluate against each attack, report.
 
     python recipes/detector.py                       # the shipped team, outputs/detector/qmix_2s3z
-    python recipes/detector.py evaluate.episodes=100 'aware={}'
+    python recipes/detector.py evaluate.episodes=100 aware=null mitigate=false   # no aware attacker, no quarantine
+    python recipes/detector.py detector=pretrained:detector_2s3z   # evaluate the shipped detector
 
 A Hydra front over :func:`torchrl_marl_attack.defences.study.detector_study`.
 """
