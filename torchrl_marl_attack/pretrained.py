@@ -28,7 +28,7 @@ from torchrl_marl_attack.utils import atomic_write
 __all__ = ["Team", "save_team", "load_team", "env_for_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary",
            "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path", "trained_enemy_ai",
            "resolve_adversary_path", "pretrained_adversary_path", "shipped_adversary_name", "PRETRAINED_ADVERSARIES", "read_metadata",
-           "read_adversary_metadata", "read_checkpoint_metadata", "PRETRAINED_DETECTORS", "resolve_detector_path"]
+           "read_adversary_metadata", "read_checkpoint_metadata", "read_safetensors_metadata", "PRETRAINED_DETECTORS", "resolve_detector_path"]
 
 FORMAT = "torchrl_marl_attack.team/1"
 PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors",  # the shipped teams
@@ -87,16 +87,22 @@ def save_team(path, qnet: AgentQNetwork, mixer, *, map_name: str, mixer_kind: st
     atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata={"team": json.dumps(meta)}))
 
 
+def read_safetensors_metadata(path, field: str, fmt: str) -> dict:
+    """The JSON metadata ``field`` of a safetensors checkpoint (``team``, ``adversary``, ``detector``), checked
+    to be of format ``fmt``, without loading its weights."""
+    with safe_open(str(path), framework="pt") as f:
+        raw = (f.metadata() or {}).get(field)
+    if raw is None:
+        raise ValueError(f"{path} is not a torchrl_marl_attack {field} checkpoint (no {field!r} metadata)")
+    meta = json.loads(raw)
+    if meta.get("format") != fmt:
+        raise ValueError(f"{path}: unsupported {field} format {meta.get('format')!r}, expected {fmt!r}")
+    return meta
+
+
 def read_metadata(path) -> dict:
     """The metadata of a team checkpoint, without loading its weights."""
-    with safe_open(str(path), framework="pt") as f:
-        raw = (f.metadata() or {}).get("team")
-    if raw is None:
-        raise ValueError(f"{path} is not a torchrl_marl_attack team checkpoint (no 'team' metadata)")
-    meta = json.loads(raw)
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}: unsupported checkpoint format {meta.get('format')!r}, expected {FORMAT!r}")
-    return meta
+    return read_safetensors_metadata(path, "team", FORMAT)
 
 
 def check_compatible(meta: dict, env, path="checkpoint") -> None:
@@ -361,14 +367,7 @@ def save_adversary(path, network: torch.nn.Module, *, map_name: str, victim: int
 
 def read_adversary_metadata(path) -> dict:
     """The metadata of an adversary checkpoint, without loading its weights."""
-    with safe_open(str(path), framework="pt") as f:
-        raw = (f.metadata() or {}).get("adversary")
-    if raw is None:
-        raise ValueError(f"{path} is not a torchrl_marl_attack adversary checkpoint (no 'adversary' metadata)")
-    meta = json.loads(raw)
-    if meta.get("format") != ADVERSARY_FORMAT:
-        raise ValueError(f"{path}: unsupported adversary format {meta.get('format')!r}")
-    return meta
+    return read_safetensors_metadata(path, "adversary", ADVERSARY_FORMAT)
 
 
 def read_checkpoint_metadata(path) -> dict:

@@ -42,7 +42,7 @@ import math
 import time
 
 import torch
-from safetensors.torch import load_file, safe_open, save_file
+from safetensors.torch import load_file, save_file
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
@@ -270,16 +270,10 @@ def save_detector(path, detector: BehaviourDetector, *, map_name: str, team: str
 def load_detector(path, env=None, device="cpu") -> tuple[BehaviourDetector, dict]:
     """The detector of ``path`` (or ``pretrained:NAME``) and its metadata; with ``env``, one made for another
     map or team is refused."""
-    from torchrl_marl_attack.pretrained import resolve_detector_path
+    from torchrl_marl_attack.pretrained import read_safetensors_metadata, resolve_detector_path
 
     path = resolve_detector_path(str(path))
-    with safe_open(str(path), framework="pt") as f:
-        raw = (f.metadata() or {}).get("detector")
-    if raw is None:
-        raise ValueError(f"{path} is not a torchrl_marl_attack detector (no 'detector' metadata)")
-    meta = json.loads(raw)
-    if meta.get("format") != DETECTOR_FORMAT:
-        raise ValueError(f"{path}: unsupported detector format {meta.get('format')!r}, expected {DETECTOR_FORMAT!r}")
+    meta = read_safetensors_metadata(path, "detector", DETECTOR_FORMAT)
     if env is not None:
         problems = []
         if meta["map"] != env.map.name:
@@ -481,9 +475,9 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
     runs = [(label, policy, detector) for label, policy in policies.items()]
     if mitigate:  # the team quarantines a flagged agent (observation attacks only: direct control owns the actuator)
         quarantine = QuarantineMitigation(detector)
-        runs += [(f"{label}+quarantine", policies[label], quarantine) for label in policies
-                 if label == "clean" or specs.get(label.split("+")[0], AttackSpec("none")).threat == "perturb"]
-        victims.update({f"{label}+quarantine": victims[label] for label in policies})
+        mitigable = [label for label in policies if label == "clean" or specs[label.split("+")[0]].threat == "perturb"]
+        runs += [(f"{label}+quarantine", policies[label], quarantine) for label in mitigable]
+        victims.update({f"{label}+quarantine": victims[label] for label in mitigable})
     played = {}
     for i, (label, policy, watch) in enumerate(runs):
         start = time.perf_counter()

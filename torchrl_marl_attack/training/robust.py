@@ -43,7 +43,8 @@ __all__ = ["train_robust_team", "check_atla"]
 
 
 def check_atla(cfg: DictConfig) -> dict:
-    """The run's schedule, checked before anything trains: ``{phases, team_steps, adversary_steps}``."""
+    """The run's schedule, checked before anything trains: ``{phases, team_steps, adversary_steps, learned,
+    retrains}`` (``learned``: the mix's OW / OWR kind or None; ``retrains``: whether adversary phases run)."""
     if cfg.get("adversarial") is None:
         raise ValueError("train_robust_team needs an adversarial section {p, mix, adversaries}")
     mix = check_training_attack(cfg.adversarial.get("p"), OmegaConf.to_container(cfg.adversarial.get("mix"))
@@ -55,7 +56,8 @@ def check_atla(cfg: DictConfig) -> dict:
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"atla.{key} must be an integer >= {low}, got {value!r}")
         out[key] = value
-    out["retrains"] = out["phases"] > 1 and out["adversary_steps"] > 0 and any(k in LEARNED for k in mix)
+    out["learned"] = next((k for k, w in mix.items() if k in LEARNED and w > 0), None)  # the mix's adversary kind
+    out["retrains"] = out["phases"] > 1 and out["adversary_steps"] > 0 and out["learned"] is not None
     return out
 
 
@@ -77,7 +79,7 @@ def train_robust_team(cfg: DictConfig, adversary_config: DictConfig | None = Non
     team = cfg.get("init_from")
     given = cfg.adversarial.get("adversaries")
     adversaries = {int(k): str(v) for k, v in (OmegaConf.to_container(given) if given is not None else {}).items()}
-    learned = next((k for k in LEARNED if float(cfg.adversarial.mix.get(k, 0) or 0) > 0), None)
+    learned = schedule["learned"]
     record = []
     for phase in range(schedule["phases"]):
         team_dir = out / f"phase{phase}" / "team"
