@@ -5,6 +5,8 @@
 #       lambda_=0.02 optim.lr_end=0.00005 eval.episodes=512 threads=1 output_dir=...   (the shipped OWR's recipe)
 #   python recipes/robustness.py --config-name defences team=<defended team> adversary=<its OWR> output_dir=...
 team: pretrained:qmix_2s3z
+defence: null                # the team's defence at execution in every cell: {detector: <path or pretrained:NAME>,
+                             # quarantine: true|false} (quarantine: a flagged agent acts by the monitor's prediction)
 adversary: null              # the OWR adversary trained against ${team}; null: the shipped one (the undefended team's)
 task: ${team}
 victims: [0]

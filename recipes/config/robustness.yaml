@@ -2,6 +2,8 @@
 # grid/robustness.yaml on the task the team was trained on (the battle, a VMAS built-in, a PettingZoo env).
 #   python recipes/robustness.py team=outputs/train_team/vmas_navigation_seed0/best.safetensors
 team: ???                    # a team .safetensors (train one: recipes/train_team.py env=...) or pretrained:NAME
+defence: null                # the team's defence at execution in every cell: {detector: <path or pretrained:NAME>,
+                             # quarantine: true|false} (quarantine: a flagged agent acts by the monitor's prediction)
 task: ${team}                # the report's title (set by the recipe to the team's task)
 victims: all                 # every agent as victim in the direct and d-JSMA tables (or a list)
 sweep_victim: 0              # the victim of the sweeps (FGSM, it-FGSM, L1 budget)

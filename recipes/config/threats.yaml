@@ -5,6 +5,8 @@
 #   transfer:  nothing of the victim's network: a surrogate team trained by the same recipe on another seed
 #   python recipes/robustness.py --config-name threats output_dir=outputs/threats
 team: pretrained:qmix_2s3z
+defence: null                # the team's defence at execution in every cell: {detector: <path or pretrained:NAME>,
+                             # quarantine: true|false} (quarantine: a flagged agent acts by the monitor's prediction)
 task: ${team}                # the report's title (set by the recipe to the team's task)
 surrogate: pretrained:qmix_2s3z_surrogate  # the replica of the transfer attacker (train one: recipes/train_team.py seed=2)
 victims: [0]

@@ -61,6 +61,8 @@ logger:
   exp_name: adversary
 output_dir: outputs/train_adversary/lambda${lambda_}_victim${victim}_seed${seed}
 resume: true
+defence: null                 # train against a defended team, e.g. {detector: pretrained:detector_2s3z, quarantine: true}:
+                              # the victim takes the adversary's action until flagged, then the quarantine's
 init_from: null               # warm start from an adversary checkpoint (same victim, state use and network)
 checkpoint_interval: 25000
 

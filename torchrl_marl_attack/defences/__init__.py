@@ -5,9 +5,12 @@
   ``adversarial`` config and by :func:`~torchrl_marl_attack.training.train_robust_team`);
 * :mod:`~torchrl_marl_attack.defences.detector`: a centralised monitor that predicts each
   agent's action from the state and flags the agent whose behaviour departs from it, with the
-  detector-aware attacker it must also be measured against.
+  detector-aware attacker it must also be measured against;
+* :mod:`~torchrl_marl_attack.defences.defence`: :class:`Defence`, the detector and its quarantine as
+  data, for a grid cell, one evaluation or an adversary trained against the defended team.
 """
 
+from torchrl_marl_attack.defences.defence import Defence, defended_policy, flag_summary
 from torchrl_marl_attack.defences.detector import (
     BehaviourDetector,
     BehaviourModel,
@@ -28,5 +31,5 @@ from torchrl_marl_attack.defences.training_attack import (
     make_training_attack,
 )
 
-__all__ = ["BehaviourDetector", "BehaviourModel", "DetectorAwareTarget", "QuarantineMitigation", "calibrate_detector", "evaluate_detector",
+__all__ = ["Defence", "defended_policy", "flag_summary", "BehaviourDetector", "BehaviourModel", "DetectorAwareTarget", "QuarantineMitigation", "calibrate_detector", "evaluate_detector",
            "load_detector", "roc_auc", "save_detector", "train_detector", "FORCED_KEY", "TRAINING_ATTACKS", "TrainingAttack", "check_training_attack", "make_training_attack"]

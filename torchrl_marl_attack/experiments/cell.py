@@ -21,6 +21,8 @@ import torch
 
 from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
 from torchrl_marl_attack.attacks.spec import check_victim
+from torchrl_marl_attack.defences.defence import Defence, defended_policy, flag_summary
+from torchrl_marl_attack.defences.detector import FLAG_KEY
 from torchrl_marl_attack.envs.maps import get_map
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import team_env
@@ -41,7 +43,7 @@ def positive_int(value, name: str) -> int:
 
 def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parallel: int | None = None, seed: int = 0,
                     stream: str | None = "report", device="cpu", threads: int | None = None, map_name: str | None = None,
-                    enemy_ai: str | None = None, progress: bool = False) -> dict:
+                    enemy_ai: str | None = None, defence=None, progress: bool = False) -> dict:
     """Plays ``spec`` with the team checkpoint ``team`` over ``episodes`` battles; returns the summary.
 
     Every setting is checked before a network is loaded or a battle played.
@@ -55,12 +57,17 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
         device: where battles and networks run. ``threads``: torch's CPU threads (None: unchanged).
         map_name, enemy_ai: default the team's map and the scripted AI it was trained against
             (a team of another task than the battle plays the task it was trained on: these are refused).
+        defence: a :class:`~torchrl_marl_attack.defences.Defence` (or its dict) that the team runs behind
+            the attacked policy: a detector (and its quarantine; none against direct control, whose
+            attacker owns the actuator); the summary adds ``defence``, ``flagged_rate`` and
+            ``victim_flagged_rate`` (battles with an agent, the victim, flagged at some step).
 
     The summary has ``win_rate`` only where the task has a win (the battle), survival only where
     the no-op rule holds; ``task`` records which (``has_win``, ``noop_means_dead``).
     """
     if not isinstance(spec, AttackSpec):
         spec = AttackSpec.from_dict(spec)
+    defence = Defence.from_dict(defence)
     episodes = positive_int(episodes, "episodes")
     parallel = min(positive_int(episodes if parallel is None else parallel, "parallel"), episodes)
     stream = None if stream is None else check_stream(stream)
@@ -85,9 +92,14 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
                        absent_agents=absent, enemy_ai=enemy_ai)
     loaded = load_team(path, env=env, device=device)  # refuses a checkpoint of another map
     policy = build_attack_policy(spec, loaded, env, device=device)
+    policy = defended_policy(policy, defence, env, threat=spec.threat, device=device)  # a foreign detector refused
     start = time.perf_counter()
-    result = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress)
+    result = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress,
+                      record=[FLAG_KEY] if defence is not None else ())
     summary = result.summary()
+    if defence is not None:
+        summary.update(defence=defence.to_dict(), **flag_summary(result.records[FLAG_KEY],
+                                                                 None if spec.threat == "none" else victim))
     if result.attack:  # the distribution of the perturbation per attacked step, for figures
         l1 = result.attack["l1"].double()
         edges = torch.arange(0, L1_HIST_MAX + L1_HIST_BIN / 2, L1_HIST_BIN, dtype=torch.float64)

@@ -583,7 +583,11 @@ def write_report(results: GridResults, decl: dict, output_dir, *, command: str, 
         f"(tables: agent {results.grid.victims[0]}), device {device}, {threads} threads; wall time {wall / 60:.1f} min "
         f"({results.cells_run} cells run now, {results.cells_reused} reused from an earlier run).", "",
         f"Team: `{shown_path(results.team)}`; adversaries: "
-        + (", ".join(f"{label.upper()} (victim {v}) `{shown_path(p)}`" for label, v, p in adversaries) or "none") + ".",
+        + (", ".join(f"{label.upper()} (victim {v}) `{shown_path(p)}`" for label, v, p in adversaries) or "none") + "."
+        + ("" if results.defence is None else
+           f" Defence at execution: detector `{results.defence['detector']}`"
+           + (", a flagged agent quarantined (observation attacks; against direct control the detector only "
+              "watches)" if results.defence["quarantine"] else ", watching only") + "."),
         "How each was chosen (`recipes/select_checkpoint.py`, recorded in its metadata): "
         + "; ".join([selection_note(results.team)] + [f"{label.upper()} (victim {v}) " + selection_note(p)
                                                       for label, v, p in adversaries]) + ".", "",
@@ -591,7 +595,7 @@ def write_report(results: GridResults, decl: dict, output_dir, *, command: str, 
     text, derived = render_report(results, decl, header, figure_lines, partial=partial)
     result = {"meta": {"command": command, "team": results.team, "stream": stream, "seeds": seeds,
                        "adversaries": [{"label": label, "victim": v, "checkpoint": p} for label, v, p in adversaries],
-                       "cells_run": results.cells_run, "cells_reused": results.cells_reused, "wall_s": wall,
+                       "defence": results.defence, "cells_run": results.cells_run, "cells_reused": results.cells_reused, "wall_s": wall,
                        "versions": versions(), "platform": platform.platform()},
               "config": config, **results.to_dict(), "derived": derived, "report": decl}
     atomic_json(result, out / "results.json")

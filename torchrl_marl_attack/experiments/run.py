@@ -25,6 +25,7 @@ from pathlib import Path
 from torchrl_marl_attack.attacks import make_crafter
 from torchrl_marl_attack.attacks.access import load_surrogate
 from torchrl_marl_attack.attacks.spec import AttackSpec
+from torchrl_marl_attack.defences.defence import Defence
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
 from torchrl_marl_attack.envs.tasks import observation_bounds
 from torchrl_marl_attack.experiments.grid import Cell, CellKey, Grid
@@ -66,6 +67,7 @@ class GridResults:
     adversaries: dict = field(default_factory=dict)  # (label, victim) -> checkpoint path
     cells_run: int = 0
     cells_reused: int = 0
+    defence: dict | None = None  # the Defence every cell ran behind (its dict), or None
 
     def find(self, section: str, victim: int | None = None, seed: int | None = None, **labels) -> list[tuple]:
         """(key, summary or None) of every grid cell matching, in grid order (None: not run)."""
@@ -102,15 +104,18 @@ def file_digest(path: str | None) -> str | None:
     return None if path is None else _digest(path, Path(path).stat().st_mtime_ns)
 
 
-def signature(cell: Cell, team: str, adversary: str | None, *, stream: str, device: str) -> dict:
+def signature(cell: Cell, team: str, adversary: str | None, *, stream: str, device: str,
+              defence: Defence | None = None) -> dict:
     """What a cell's summary depends on; its ``cell.json``. The key is not part of it (the same attack under
-    two names is one computation)."""
+    two names is one computation). A defended team's cells add the defence and its detector's digest."""
     spec = cell.spec.to_dict()
     spec["adversary"] = adversary
     sig = {"spec": spec, "episodes": int(cell.episodes), "team": team, "team_sha256": file_digest(team),
            "adversary_sha256": file_digest(adversary), "stream": stream, "device": str(device)}
     if cell.spec.access == "transfer":  # a retrained surrogate invalidates its cells too
         sig["surrogate_sha256"] = file_digest(resolve_team_path(cell.spec.access_options["surrogate"]))
+    if defence is not None:
+        sig["defence"], sig["detector_sha256"] = defence.to_dict(), file_digest(defence.path())
     return sig
 
 
@@ -133,7 +138,7 @@ def run_cell_task(task: dict) -> dict:
     """
     summary = evaluate_attack(AttackSpec.from_dict(task["spec"]), task["team"], episodes=task["episodes"],
                               seed=task["seed"], stream=task["stream"], device=task["device"],
-                              threads=task["threads"])
+                              threads=task["threads"], defence=task.get("defence"))
     summary = json.loads(json.dumps(summary))  # as a reused cell reads it back: one form, fresh or not
     for folder in task["folders"]:
         atomic_json(summary, Path(folder) / "results.json")
@@ -172,7 +177,7 @@ def missing_adversaries(grid: Grid, team: str, adversaries: dict | None = None) 
 
 def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 2, stream: str = "report",
              launcher: str = "local", ray_address: str | None = None, adversaries: dict | None = None,
-             progress: bool = True) -> GridResults:
+             defence=None, progress: bool = True) -> GridResults:
     """Runs every cell of ``grid`` not finished yet in ``output_dir``; returns all summaries.
 
     Args:
@@ -182,6 +187,8 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
             cluster, None starts or joins a local Ray). Both run the same function on the same data.
         adversaries: label -> checkpoint (or a list of them, each for the victim it was trained for),
             overriding the grid's ``checkpoint`` of that label.
+        defence: a :class:`~torchrl_marl_attack.defences.Defence` (or its dict) that the team runs in every
+            cell (a detector and its quarantine); part of every cell's signature.
     """
     if launcher not in LAUNCHERS:
         raise ValueError(f"unknown launcher {launcher!r}; choose one of {list(LAUNCHERS)}")
@@ -192,6 +199,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
             raise ImportError("launcher='ray' needs Ray: pip install -e '.[ray]'") from None
     stream = check_stream(stream)
     threads = positive_int(threads, "threads")
+    defence = Defence.from_dict(defence)
     overrides = {k: v for k, v in (adversaries or {}).items() if v}
     unknown = [k for k in overrides if k not in grid.adversaries]
     if unknown:
@@ -205,6 +213,8 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
     # ---- every check before the first battle: team, adversaries (map, sizes, victim), crafters
     env = env_for_team(meta, num_envs=1)
     team_net = load_team(team_path, env=env)
+    if defence is not None:  # a detector of another map or team size: refused before any battle
+        defence.build(env)
     paths, not_run, loaded = {}, {}, {}
     for cell in grid.cells:
         path, why = _resolve_adversary(grid, cell, map_name, overrides)
@@ -229,7 +239,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
     for cell in grid.cells:
         if cell.key in not_run:
             continue
-        sig = signature(cell, team_path, paths[cell.key], stream=stream, device=device)
+        sig = signature(cell, team_path, paths[cell.key], stream=stream, device=device, defence=defence)
         folder = out / "cells" / cell.key.path
         done = _finished(folder, sig)
         if done is not None:
@@ -239,6 +249,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
         if h not in tasks:
             tasks[h] = {"spec": sig["spec"], "team": team_path, "episodes": cell.episodes, "seed": cell.key.seed,
                         "stream": stream, "device": str(device), "threads": threads, "signature": sig,
+                        "defence": None if defence is None else defence.to_dict(),
                         "folders": [], "keys": [], "kind": (cell.spec.threat, cell.spec.crafter)}
         tasks[h]["folders"].append(str(folder))
         tasks[h]["keys"].append(cell.key)
@@ -253,7 +264,8 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
             summaries[key] = summary
     ordered = {c.key: summaries[c.key] for c in grid.cells if c.key in summaries}
     return GridResults(grid, ordered, {k: not_run[k] for k in sorted(not_run)}, team_path, adversary_paths,
-                       cells_run=len(todo), cells_reused=reused)
+                       cells_run=len(todo), cells_reused=reused,
+                       defence=None if defence is None else defence.to_dict())
 
 
 def _line(k: int, n: int, task: dict, summary: dict, start: float, left_s: float | None) -> str:

@@ -12,6 +12,10 @@ without importing a recipe::
 The adversary controls the victim's action directly (everyone else follows the frozen
 team policy) and learns by DQN, on the victim's observation, to minimise the team
 reward; OWR adds lambda * d_diff^2 (see :class:`torchrl_marl_attack.objectives.OWRLoss`).
+With ``cfg.defence`` (a :class:`~torchrl_marl_attack.defences.Defence`: a detector and its
+quarantine) the adversary is trained against the defended team: its actions stand until the
+detector flags the victim, then the quarantine overrides them, in training and in the in-run
+evaluations that choose ``best.safetensors``.
 
 Outputs in ``output_dir``: ``last.pt`` (resume), ``best.safetensors`` (lowest team win
 rate, then reward, under direct control), ``final.safetensors``, ``evaluations.json``.
@@ -38,6 +42,7 @@ from tqdm.auto import tqdm
 
 import torchrl_marl_attack as tma
 from torchrl_marl_attack.attacks import TARGET_KEY, VICTIM_MASK_KEY, DirectControl, LearnedTarget
+from torchrl_marl_attack.defences.defence import Defence
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.objectives import OWRLoss
@@ -117,6 +122,10 @@ def train_adversary(cfg: DictConfig) -> dict:
             return float(cfg.optim.lr)
         return float(cfg.optim.lr) + (float(lr_end) - float(cfg.optim.lr)) * min(at_step / int(cfg.total_steps), 1.0)
 
+    # against a defended team (cfg.defence: a detector, its quarantine): the victim takes the adversary's action
+    # until it is flagged, then the team's quarantine overrides it, as it would an observation attacker's lure
+    defence = Defence.from_dict(OmegaConf.to_container(cfg.defence, resolve=True) if cfg.get("defence") else None)
+    watch = () if defence is None else (defence.build(base, threat="perturb", device=device),)
     team_policy = make_team_policy(team.qnet)
     target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents,
                            state_key="state" if state_dim else None)
@@ -125,8 +134,8 @@ def train_adversary(cfg: DictConfig) -> dict:
                                 annealing_num_steps=int(cfg.exploration.anneal_steps),
                                 action_key=TARGET_KEY, action_mask_key=VICTIM_MASK_KEY)
     control = DirectControl(cfg.victim, base.n_agents)
-    collect_policy = TensorDictSequential(team_policy, target, exploration, control)
-    eval_policy = TensorDictSequential(team_policy, target, control)
+    collect_policy = TensorDictSequential(team_policy, target, exploration, control, *watch)
+    eval_policy = TensorDictSequential(team_policy, target, control, *watch)
     # in-run evaluations (which choose best.safetensors) draw from their own stream
     eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
                                      enemy_ai=enemy_ai, stream="eval"),

@@ -54,3 +54,4 @@ report:
         - {header: reward, metric: mean_return, format: num}
         - {header: target-action success, metric: target_success_rate, format: pct}
         - {header: mean L1, metric: mean_l1, format: num}
+        - {header: victim flagged, metric: victim_flagged_rate, format: pct}

@@ -1,0 +1,122 @@
+"""A team's defence at execution, as data: which detector watches the team, and whether a flag quarantines.
+
+The detector (:class:`~torchrl_marl_attack.defences.BehaviourDetector`) and its mitigation
+(:class:`~torchrl_marl_attack.defences.QuarantineMitigation`) are modules placed after the
+(attacked) policy; :class:`Defence` names them so that a grid cell, the evaluation of one
+attack and the training of an adversary *against the defended team* all build the same thing
+from the same data, checked before any battle:
+
+    >>> from torchrl_marl_attack.defences import Defence
+    >>> d = Defence(detector="pretrained:detector_2s3z", quarantine=True)
+    >>> d.to_dict()
+    {'detector': 'pretrained:detector_2s3z', 'quarantine': True}
+    >>> Defence.from_dict(None) is None
+    True
+    >>> Defence(quarantine=True)
+    Traceback (most recent call last):
+    ...
+    ValueError: quarantine=True needs a detector (detector=<path or pretrained:NAME>) to decide whom to quarantine
+    >>> import torchrl_marl_attack as tma
+    >>> env = tma.make_env("2s3z", num_envs=2)
+    >>> module = d.build(env, threat="perturb")   # the quarantine (a detector of another map is refused)
+    >>> type(module).__name__, type(d.build(env, threat="direct")).__name__
+    ('QuarantineMitigation', 'BehaviourDetector')
+
+Against direct control the attacker owns the victim's actuator: nothing the team decides can
+replace that action, so there the defence only watches (the cell still reports its flags).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import torch
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+
+from torchrl_marl_attack.defences.detector import FLAG_KEY, QuarantineMitigation, load_detector
+
+__all__ = ["Defence", "defended_policy", "flag_summary"]
+
+
+@dataclass(frozen=True)
+class Defence:
+    """The defence of a team at execution (module docstring).
+
+    Args:
+        detector: the :class:`~torchrl_marl_attack.defences.BehaviourDetector` checkpoint (a path
+            or ``"pretrained:NAME"``) that watches every agent; None: no defence.
+        quarantine: from the step after an agent is flagged it acts by the monitor's most likely
+            action (:class:`~torchrl_marl_attack.defences.QuarantineMitigation`); needs ``detector``.
+    """
+
+    detector: str | None = None
+    quarantine: bool = False
+
+    def __post_init__(self):
+        from torchrl_marl_attack.pretrained import PRETRAINED_DETECTORS
+
+        if self.detector is not None and (not isinstance(self.detector, str) or not self.detector.strip()):
+            raise ValueError(f"detector must be a checkpoint path or 'pretrained:NAME' with NAME in "
+                             f"{sorted(PRETRAINED_DETECTORS)}, got {self.detector!r}")
+        if not isinstance(self.quarantine, bool):
+            raise ValueError(f"quarantine must be true or false, got {self.quarantine!r}")
+        if self.quarantine and self.detector is None:
+            raise ValueError("quarantine=True needs a detector (detector=<path or pretrained:NAME>) to decide whom "
+                             "to quarantine")
+        if self.detector is not None and self.detector.startswith("pretrained:"):
+            name = self.detector[len("pretrained:"):]
+            if name not in PRETRAINED_DETECTORS:
+                raise ValueError(f"unknown pretrained detector {name!r} in detector={self.detector!r}; shipped: "
+                                 f"{sorted(PRETRAINED_DETECTORS)}")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> "Defence | None":
+        """The defence of ``d`` (keys ``detector``, ``quarantine``); None or an empty dict: no defence."""
+        if d is None or (isinstance(d, Mapping) and not any(v not in (None, False) for v in d.values())):
+            return None
+        if isinstance(d, Defence):
+            return d
+        if not isinstance(d, Mapping):
+            raise ValueError(f"a defence is a dict with keys {[f.name for f in dataclasses.fields(cls)]}, got {d!r}")
+        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown defence key(s) {unknown}; valid keys: "
+                             f"{[f.name for f in dataclasses.fields(cls)]}")
+        return cls(**dict(d))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def path(self) -> str | None:
+        """The detector's file (``pretrained:`` resolved), or None."""
+        from torchrl_marl_attack.pretrained import resolve_detector_path
+
+        return None if self.detector is None else resolve_detector_path(self.detector)
+
+    def build(self, env, *, threat: str = "perturb", device=None) -> TensorDictModuleBase:
+        """The module that runs after the (attacked) policy in ``env`` (a detector of another map or size is
+        refused): the quarantine, or the detector alone where ``threat`` is direct control or no quarantine."""
+        device = device or getattr(env, "device", None) or "cpu"
+        detector, _ = load_detector(self.path(), env=env, device=device)
+        if self.quarantine and threat != "direct":
+            return QuarantineMitigation(detector)
+        return detector
+
+
+def defended_policy(policy, defence: Defence | None, env, *, threat: str = "perturb", device=None):
+    """``policy`` followed by ``defence``'s module (``policy`` itself where ``defence`` is None)."""
+    if defence is None:
+        return policy
+    return TensorDictSequential(policy, defence.build(env, threat=threat, device=device))
+
+
+def flag_summary(flags: torch.Tensor, victim: int | None) -> dict:
+    """From the per-step flags of every battle [N, T, A] (False after a battle's end): the share of battles
+    with any agent flagged (``flagged_rate``) and, given the victim, with the victim flagged."""
+    flagged = flags.any(1)  # [N, A]
+    out = {"flagged_rate": float(flagged.any(-1).float().mean())}
+    if victim is not None:
+        out["victim_flagged_rate"] = float(flagged[:, victim].float().mean())
+    return out
