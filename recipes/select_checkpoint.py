@@ -35,6 +35,7 @@ def run(cfg: DictConfig):
     output = Path(cfg.output) if cfg.get("output") else out / "chosen.safetensors"
     selection = select_checkpoint(candidates, str(cfg.kind), output=output, team=cfg.get("team"),
                                   episodes=cfg.episodes, seed=cfg.seed, parallel=cfg.parallel, device=cfg.device,
+                                  defence=OmegaConf.to_container(cfg.defence, resolve=True) if cfg.get("defence") else None,
                                   progress=True)
     atomic_json(selection.to_dict(), out / "selection.json")
     print(f"\n{selection.kind} selection on {selection.scores[0].episodes} battles of seed {cfg.seed} of the "

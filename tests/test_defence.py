@@ -135,3 +135,13 @@ def test_an_adversary_trained_against_a_defended_team_is_evaluated_against_it(de
     with pytest.raises(ValueError, match="quarantine=True needs a detector"):
         train_adversary(cfg)
     assert not (tmp_path / "refused").exists()
+
+
+def test_selection_of_an_adversary_plays_the_defended_team_when_asked(detectors):
+    from torchrl_marl_attack.selection import score_candidates
+
+    plain = score_candidates(["pretrained:owr_2s3z"], "adversary", team=TEAM, episodes=8)
+    defence = {"detector": detectors["always"], "quarantine": True}
+    defended = score_candidates(["pretrained:owr_2s3z"], "adversary", team=TEAM, episodes=8, defence=defence)
+    assert defended.to_dict()["defence"] == defence and "defence" not in plain.to_dict()
+    assert defended.scores[0].mean_return != plain.scores[0].mean_return  # the quarantine overrode the victim

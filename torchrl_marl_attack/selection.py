@@ -80,10 +80,12 @@ class Selection:
     seeds: dict
     scores: list = field(default_factory=list)
     chosen: str | None = None
+    defence: dict | None = None  # the Defence the team played behind (its dict), or None
 
     def to_dict(self) -> dict:
         # candidates as given and by content hash; not by this machine's absolute path
         return {"kind": self.kind, "criterion": self.criterion, **self.seeds, "chosen": self.chosen,
+                **({"defence": self.defence} if self.defence is not None else {}),
                 "candidates": [{k: v for k, v in asdict(s).items() if k != "path"} for s in self.scores]}
 
 
@@ -133,7 +135,7 @@ def _resolve(candidates, kind: str, team) -> list[tuple[str, str, dict]]:
 
 
 def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int = 1000, seed: int = 0,
-                     parallel: int | None = None, device="cpu", progress: bool = False) -> Selection:
+                     parallel: int | None = None, device="cpu", defence=None, progress: bool = False) -> Selection:
     """Plays every candidate on the same ``episodes`` battles of the ``"select"`` stream, best first.
 
     Args:
@@ -145,7 +147,12 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
         episodes: battles per candidate (the same battles for every candidate).
         seed: the user seed within the ``"select"`` stream.
         parallel: battles at once (default ``min(episodes, 1000)``).
+        defence: a :class:`~torchrl_marl_attack.defences.Defence` (or its dict) the team plays behind, for
+            candidates trained against it (``recipes/train_adversary.py defence=...``): an adversary's actions
+            stand until its victim is flagged, then the quarantine's, as in that training.
     """
+    from torchrl_marl_attack.defences.defence import Defence, defended_policy
+
     from torchrl_marl_attack.attacks.factory import make_direct_control_policy, make_target_policy
     from torchrl_marl_attack.evaluation import evaluate
     from torchrl_marl_attack.modules import team_env
@@ -153,10 +160,11 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    defence = Defence.from_dict(defence)
     resolved = _resolve(candidates, kind, team)
     seeds = seed_record(SELECT_STREAM, seed)
     parallel = min(episodes, 1000 if parallel is None else int(parallel))
-    selection = Selection(kind, SELECTION_KINDS[kind], seeds)
+    selection = Selection(kind, SELECTION_KINDS[kind], seeds, defence=None if defence is None else defence.to_dict())
     for candidate, path, meta in resolved:
         team_path = path if kind == "team" else resolve_team_path(team or meta["team"])
         team_meta = read_metadata(team_path)
@@ -169,6 +177,7 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
             adversary = load_adversary(path, env=env, device=device)
             target = make_target_policy("ow", loaded, adversary.victim, env.n_agents, adversary=adversary)
             policy = make_direct_control_policy(loaded, target)
+        policy = defended_policy(policy, defence, env, threat="perturb", device=device)
         summary = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress).summary()
         selection.scores.append(CandidateScore(candidate, path, _sha256(path), summary.get("win_rate"),
                                                summary.get("win_rate_ci95"), summary["mean_return"],

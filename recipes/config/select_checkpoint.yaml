@@ -3,6 +3,7 @@
 kind: team                 # team (highest clean win rate, or mean return where the task has no win) | adversary (lowest team win rate under direct control)
 candidates: []             # checkpoint paths or pretrained:NAME, one map (and one victim for adversaries)
 team: null                 # adversaries: the team to attack (default: the team each adversary's metadata names)
+defence: null              # the team plays behind this Defence ({detector: ..., quarantine: true}): for adversaries trained against it
 episodes: 1000             # battles per candidate, the same battles for every candidate
 parallel: 500              # battles at once
 seed: 0                    # user seed within the 'select' stream (never the battles of training or reports)
