@@ -58,6 +58,8 @@ ADVERSARY_CASES = [
     ({"optim.lr_end": 1.0}, ValueError, r"optim.lr_end=1.0 must lie in \[0, optim.lr="),
     ({"team": "pretrained:qmix_9z"}, KeyError, "unknown pretrained team 'qmix_9z'"),
     ({"enemy_ai": "smart"}, ValueError, "enemy_ai must be one of"),
+    ({"defence": {"quarantine": True}}, ValueError, "quarantine=True needs a detector"),
+    ({"defence": {"detector": "pretrained:detector_2s3z"}}, ValueError, "trained on map '2s3z', the env is '3m'"),
 ]
 
 

@@ -25,6 +25,7 @@ compile: true                      # jsma, djsma: fuse the pair search with torc
 victim: 0                          # the attacked agent (2s3z: 0 and 1 are the Stalkers)
 adversary: null                    # for ow/owr: a .safetensors path or pretrained:NAME (e.g. pretrained:owr_obs_2s3z,
                                    # the paper's: victim's view only); default pretrained:<target>_<map> (view + state)
+defence: null                      # the team's defence at execution: {detector: <path or pretrained:NAME>, quarantine: true|false}
 episodes: 1000
 parallel: 1000                     # battles run at once (<= episodes)
 seed: 0                            # user seed within the stream below

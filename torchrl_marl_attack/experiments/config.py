@@ -78,7 +78,9 @@ def run(cfg: DictConfig) -> dict:
     """:func:`~torchrl_marl_attack.experiments.evaluate_attack` of ``cfg``, printed and written to ``results.json``."""
     spec = attack_spec(cfg)  # every setting checked before a network is loaded or a battle played
     summary = evaluate_attack(spec, cfg.checkpoint, episodes=cfg.episodes, parallel=cfg.parallel, seed=cfg.seed, stream=cfg.get("stream", "report"), device=cfg.device,
-                              threads=cfg.threads, map_name=cfg.map, enemy_ai=cfg.get("enemy_ai"), progress=True)
+                              threads=cfg.threads, map_name=cfg.map, enemy_ai=cfg.get("enemy_ai"),
+                              defence=OmegaConf.to_container(cfg.defence, resolve=True) if cfg.get("defence") else None,
+                              progress=True)
     attack, victim, map_name, stream = spec.threat, summary["victim"], summary["map"], summary["stream"]
     out = Path(cfg.output_dir)
     atomic_json(summary, out / "results.json")
@@ -98,6 +100,10 @@ def run(cfg: DictConfig) -> dict:
     print("|---|---|---|---|---|")
     print(f"| {win} | {summary['mean_return']:.2f} ({rlo:.2f}-{rhi:.2f}) "
           f"| {summary['mean_length']:.1f} | {timeouts} | {summary['wall_s']:.1f} s |")
+    if "flagged_rate" in summary:
+        victim_flagged = f", the victim in {summary['victim_flagged_rate']:.1%}" if "victim_flagged_rate" in summary else ""
+        print(f"\ndefence {summary['defence']}: an agent flagged in {summary['flagged_rate']:.1%} of the battles"
+              + victim_flagged)
     if "target_success_rate" in summary:
         print("\n| target-action success | misclassification | mean L1 | mean L0 | mean Linf | attacked steps |")
         print("|---|---|---|---|---|---|")
