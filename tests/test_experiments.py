@@ -199,18 +199,19 @@ def test_compare_runs_puts_the_cells_of_several_grids_side_by_side_and_says_what
 
     from torchrl_marl_attack.experiments import compare_runs
 
-    def run(name, cells):
+    def run(name, cells, defence=None):
         out = tmp_path / name
         out.mkdir()
-        (out / "results.json").write_text(json.dumps({"cells": [
+        (out / "results.json").write_text(json.dumps({"meta": {"defence": defence}, "cells": [
             {"path": p, "key": {"section": p.split("/")[0], "labels": labels, "victim": 0, "seed": 0},
              "summary": {"win_rate": w, "win_rate_ci95": [w - 0.1, w + 0.1], "checkpoint": name}}
             for p, labels, w in cells]}))
         return str(out)
 
     a = run("a", [("clean/v0-s0", {}, 0.9), ("djsma/cap=None/v0-s0", {"cap": None}, 0.1)])
-    b = run("b", [("clean/v0-s0", {}, 0.95)])
+    b = run("b", [("clean/v0-s0", {}, 0.95)], defence={"detector": "d.safetensors", "quarantine": True})
     table = compare_runs({"undefended": a, "defended": b})
+    assert "Teams: undefended: `a`; defended: `b` behind detector `d.safetensors` with quarantine" in table
     assert "| clean | 90.0% (80.0-100.0) | 95.0% (85.0-105.0) |" in table
     assert "| djsma (cap none) | 10.0% (0.0-20.0) | not run |" in table
     with pytest.raises(FileNotFoundError, match="run 'c': no results.json"):

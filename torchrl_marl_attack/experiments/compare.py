@@ -55,7 +55,10 @@ def compare_runs(runs: dict, metric: str = "win_rate", title: str | None = None)
         loaded[label] = {c["path"]: c for c in data["cells"]}
         config = data.get("config") or {}
         first_cell = next(iter(data["cells"]), {})
-        configs[label] = config.get("team") or first_cell.get("summary", {}).get("checkpoint")
+        team = config.get("team") or first_cell.get("summary", {}).get("checkpoint")
+        defence = (data.get("meta") or {}).get("defence")
+        configs[label] = f"`{team}`" + ("" if not defence else f" behind detector `{defence['detector']}`"
+                                          + (" with quarantine" if defence.get("quarantine") else ""))
     first = next(iter(loaded.values()))
     lines = ([f"### {title}", ""] if title else []) + ["| cell | " + " | ".join(loaded) + " |",
                                                        "|---|" + "---|" * len(loaded)]
@@ -63,6 +66,6 @@ def compare_runs(runs: dict, metric: str = "win_rate", title: str | None = None)
         row = [_fmt(loaded[label].get(path, {}).get("summary"), metric) for label in loaded]
         lines.append(f"| {_cell_label(cell['key'])} | " + " | ".join(row) + " |")
     teams = {label: team for label, team in configs.items()}
-    lines += ["", "Teams: " + "; ".join(f"{label}: `{team}`" for label, team in teams.items())]
+    lines += ["", "Teams: " + "; ".join(f"{label}: {team}" for label, team in teams.items())]
     return "\n".join(lines) + "\n"
 
