@@ -149,7 +149,7 @@ def test_a_bad_spec_is_refused_naming_the_value_and_the_valid_ones(fields, messa
 @pytest.mark.parametrize("d, message", [
     ({"attack": "direct", "target": "lw"}, r"unknown attack spec key\(s\) \['attack'\]; valid keys: \['threat', "
                                             r"'target', 'adversary', 'crafter', 'crafter_options', 'victim', 'seed', "
-                                            r"'access', 'access_options', 'timing', 'timing_options', 'victims'\]"),
+                                            r"'access', 'access_options', 'timing', 'timing_options', 'victims', 'aware'\]"),
     ({"threat": "none", "episodes": 4, "map": "3m"}, r"unknown attack spec key\(s\) \['episodes', 'map'\]"),
     (["threat", "none"], r"an attack spec is a dict with keys \['threat'.*got \['threat', 'none'\]"),
 ])

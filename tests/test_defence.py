@@ -145,3 +145,40 @@ def test_selection_of_an_adversary_plays_the_defended_team_when_asked(detectors)
     defended = score_candidates(["pretrained:owr_2s3z"], "adversary", team=TEAM, episodes=8, defence=defence)
     assert defended.to_dict()["defence"] == defence and "defence" not in plain.to_dict()
     assert defended.scores[0].mean_return != plain.scores[0].mean_return  # the quarantine overrode the victim
+
+
+def test_the_detector_aware_attacker_is_a_checked_spec_field():
+    spec = AttackSpec("perturb", target="owr", crafter="djsma", aware={"margin": 0.5})
+    assert spec.to_dict()["aware"] == {"margin": 0.5} and AttackSpec.from_dict(spec.to_dict()) == spec
+    assert "aware" not in AttackSpec("direct", target="lw").to_dict()  # an unaware cell keeps its signature
+    with pytest.raises(ValueError, match=r"aware: unknown option\(s\) \['budget'\]; valid: \['kappa', 'margin'\]"):
+        AttackSpec("direct", target="lw", aware={"budget": 1})
+    with pytest.raises(ValueError, match=r"aware option margin must be a number in \[0, 1\), got 1.5"):
+        AttackSpec("direct", target="lw", aware={"margin": 1.5})
+    with pytest.raises(ValueError, match="aware: the detector-aware attacker wraps a one-victim, every-step, white-box"):
+        AttackSpec("direct", target="lw", victims=[0, 1], aware={})
+    with pytest.raises(ValueError, match="aware: the detector-aware attacker wraps"):
+        AttackSpec("none", aware={})
+
+
+def test_an_aware_attacker_facing_a_detector_that_flags_everything_leaves_the_victim_its_own_action(detectors):
+    aware = AttackSpec("direct", target="lw", aware={})
+    defence = {"detector": detectors["always"], "quarantine": True}
+    hidden = evaluate_attack(aware, TEAM, episodes=12, defence=defence)
+    clean = evaluate_attack(AttackSpec("none"), TEAM, episodes=12)
+    assert hidden["mean_return"] == clean["mean_return"]  # no lure is plausible: LW never gets its way
+    lw = evaluate_attack(AttackSpec("direct", target="lw"), TEAM, episodes=12, defence=defence)
+    assert lw["mean_return"] < clean["mean_return"]
+    with pytest.raises(ValueError, match="the detector-aware attacker needs the defended team's detector"):
+        evaluate_attack(aware, TEAM, episodes=4)
+    with pytest.raises(ValueError, match="DetectorAwareTarget needs a calibrated detector"):
+        evaluate_attack(aware, TEAM, episodes=4, defence={"detector": detectors["never"]})
+
+
+def test_a_grid_without_a_defence_does_not_run_its_aware_cells_and_says_why(tmp_path):
+    from torchrl_marl_attack.experiments import Grid, run_grid
+
+    grid = Grid.from_dict({"victims": [0], "seeds": [0], "sections": {
+        "aware": {"episodes": 4, "spec": {"threat": "direct", "target": "lw", "aware": {}}}}})
+    results = run_grid(grid, TEAM, tmp_path / "grid", threads=1, progress=False)
+    assert not results.summaries and "knows the team's detector" in next(iter(results.not_run.values()))

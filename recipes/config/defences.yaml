@@ -18,6 +18,7 @@ max_iter: 40
 on_failure: clean
 compile: true
 l1_caps: [8.33, 16.0, 30.0, null]
+aware_margins: [0.02, 0.5]   # the detector-aware attacker's unspent share of the window budget (defended runs)
 itfgsm_epsilon: 0.5
 itfgsm_step: 0.05
 device: cpu

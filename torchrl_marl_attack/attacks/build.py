@@ -32,7 +32,7 @@ def _absent_agents(env) -> tuple:
     return tuple(getattr(config, "absent_agents", ()) or ())
 
 
-def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictSequential:
+def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None) -> TensorDictSequential:
     """The TensorDict policy that plays ``spec`` with ``team`` in ``env``; every check before any battle.
 
     * ``none`` and ``absent``: the team's greedy policy. ``absent`` removes the victim
@@ -64,6 +64,11 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
     ``spec.victims``, every victim of the subset is attacked each step, each toward its own
     target (:mod:`~torchrl_marl_attack.attacks.several`).
 
+    With ``spec.aware``, the target is wrapped in a
+    :class:`~torchrl_marl_attack.defences.DetectorAwareTarget` around ``detector`` (the defended
+    team's :class:`~torchrl_marl_attack.defences.BehaviourDetector`, which must also run after the
+    policy, as :class:`~torchrl_marl_attack.defences.Defence` places it); refused without one.
+
     The victim is checked against ``env.n_agents``. For ``ow`` / ``owr`` the adversary
     is loaded with ``env`` (a checkpoint of another map, team or state size is refused);
     with ``spec.adversary`` None, the shipped one for the map and victim
@@ -77,6 +82,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
             (not the :func:`~torchrl_marl_attack.modules.team_env` wrapper: its battle
             config, layout and map are read).
         device: where the adversary and the observation-attack policy go (None: the env's).
+        detector: the defence's detector, for ``spec.aware`` only.
 
     Example:
         >>> import torchrl_marl_attack as tma
@@ -108,6 +114,9 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
         return make_direct_control_policy(team, None)
     if spec.threat == "perturb":  # the crafter before any adversary is loaded
         crafter = make_crafter(spec.crafter, layout=env.layout, bounds=observation_bounds(env), **spec.crafter_options)
+    if spec.aware is not None and detector is None:
+        raise ValueError(f"aware={spec.aware}: the detector-aware attacker needs the defended team's detector "
+                         f"(build_attack_policy(..., detector=...); in a grid or evaluate_attack, defence=...)")
     victims = spec.victims or [victim]
     for v in victims:
         check_victim(v, env.n_agents)
@@ -118,6 +127,10 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None) -> TensorDictS
     else:
         targets = [make_target_policy(spec.target, team, v, env.n_agents, adversary=_adversary(spec, env, v, device),
                                       seed=spec.seed + i) for i, v in enumerate(victims)]
+    if spec.aware is not None:  # one white-box victim, every step (AttackSpec's check)
+        from torchrl_marl_attack.defences.detector import DetectorAwareTarget
+
+        targets = [DetectorAwareTarget(targets[0], detector, **spec.aware)]
     timing = None if spec.timing == "every" else AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
     team_policy = make_team_policy(team.qnet)
     first = (team_policy,) if timing is None else (team_policy, timing)

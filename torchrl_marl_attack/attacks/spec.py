@@ -34,7 +34,8 @@ from torchrl_marl_attack.attacks.factory import CRAFTERS, TARGET_POLICIES, check
 from torchrl_marl_attack.pretrained import PRETRAINED, PRETRAINED_ADVERSARIES
 from torchrl_marl_attack.seeding import check_seed
 
-__all__ = ["THREAT_MODELS", "threat_model", "AttackSpec", "check_victim", "LEARNED_TARGETS", "PRETRAINED_PREFIX"]
+__all__ = ["THREAT_MODELS", "threat_model", "AttackSpec", "check_victim", "LEARNED_TARGETS", "PRETRAINED_PREFIX",
+           "AWARE_OPTIONS"]
 
 #: ``none``: the clean team; ``absent``: the victim dead from the start (a diagnostic bound);
 #: ``direct``: the victim's action replaced by the target policy's (the attack's upper bound);
@@ -95,7 +96,11 @@ def _plain(value):
 
 
 #: fields left out of :meth:`AttackSpec.to_dict` at their default (they came after 0.5's cell signatures)
-_LATER_FIELDS = {"access": "white_box", "access_options": {}, "timing": "every", "timing_options": {}, "victims": None}
+_LATER_FIELDS = {"access": "white_box", "access_options": {}, "timing": "every", "timing_options": {}, "victims": None,
+                 "aware": None}
+
+#: the options of the detector-aware attacker (``AttackSpec.aware``)
+AWARE_OPTIONS = ("kappa", "margin")
 
 
 @dataclass(frozen=True, repr=False)
@@ -141,6 +146,11 @@ class AttackSpec:
             that include ``victim`` (the cell's key); each gets its own target policy (OW / OWR:
             the adversary shipped for it) and crafter call
             (:mod:`~torchrl_marl_attack.attacks.several`). None (or one agent): ``victim`` alone.
+        aware: the attacker knows the defended team's detector (a dict of
+            :class:`~torchrl_marl_attack.defences.DetectorAwareTarget`'s options, ``{}`` for its
+            defaults, ``{"margin": m}`` or ``{"kappa": k}``): the target is restricted to actions
+            the detector would not flag. One white-box victim, every step; the policy is built with
+            the defence's detector (``build_attack_policy(..., detector=...)``). None: unaware.
 
     Every refusal is a ValueError that names the bad value and the valid ones. The
     spec is plain data: :meth:`to_dict` gives a JSON/YAML-able dict and
@@ -173,6 +183,7 @@ class AttackSpec:
     timing: str = "every"
     timing_options: dict = field(default_factory=dict)
     victims: list | None = None
+    aware: dict | None = None
 
     def __post_init__(self):
         self.validate()
@@ -228,6 +239,22 @@ class AttackSpec:
                 raise ValueError(f"adversary {self.adversary!r} is one victim's; with victims {victims} each victim "
                                  f"uses its shipped adversary (leave adversary unset)")
             set_("victims", victims if len(victims) > 1 else None)  # one victim is the plain spec
+        if self.aware is not None:
+            aware = _options(self.aware, "aware")
+            unknown = sorted(set(aware) - set(AWARE_OPTIONS))
+            if unknown:
+                raise ValueError(f"aware: unknown option(s) {unknown}; valid: {list(AWARE_OPTIONS)}")
+            for k, v in aware.items():
+                if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0
+                                      or (k == "margin" and v >= 1)):
+                    raise ValueError(f"aware option {k} must be a number " + ("in [0, 1)" if k == "margin" else ">= 0")
+                                     + f", got {v!r}")
+            if threat not in ("direct", "perturb") or access != "white_box" or self.victims is not None \
+                    or timing != "every":
+                raise ValueError(f"aware: the detector-aware attacker wraps a one-victim, every-step, white-box direct "
+                                 f"or perturb attack; this spec is threat {threat!r}, access {access!r}, timing "
+                                 f"{timing!r}, victims {self.victims}")
+            set_("aware", {k: v for k, v in aware.items() if v is not None})
         set_("victim", check_victim(self.victim))
         set_("seed", check_seed(self.seed))
 
@@ -270,7 +297,8 @@ class AttackSpec:
                      tuple(sorted((k, frozen(v)) for k, v in self.crafter_options.items())), self.victim, self.seed,
                      self.access, tuple(sorted((k, frozen(v)) for k, v in self.access_options.items())),
                      self.timing, tuple(sorted(self.timing_options.items())),
-                     None if self.victims is None else tuple(self.victims)))
+                     None if self.victims is None else tuple(self.victims),
+                     None if self.aware is None else tuple(sorted(self.aware.items()))))
 
     # ---------------------------------------------------------------- as data
     def to_dict(self) -> dict[str, Any]:

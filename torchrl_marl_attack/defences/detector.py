@@ -37,6 +37,7 @@ this is an upper bound on what peer monitors could do.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -425,9 +426,6 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
     clean battles and every attack play the same battles (``seed`` of ``stream``).
     """
     from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
-    from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy
-    from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
-    from torchrl_marl_attack.envs.tasks import observation_bounds
     from torchrl_marl_attack.evaluation import evaluate
     from torchrl_marl_attack.modules import make_team_policy, team_env
     from torchrl_marl_attack.pretrained import env_for_team, load_team, read_metadata, resolve_team_path
@@ -461,16 +459,8 @@ def evaluate_detector(detector_path: str, team: str, attacks: dict, *, episodes:
             if unknown:
                 raise ValueError(f"aware.{label}: unknown option(s) {unknown}; valid: ['kappa', 'margin']")
             name = f"{label}+aware" + (f"({', '.join(f'{k}={v}' for k, v in options.items())})" if options else "")
-            inner = next(m for m in policies[label].modules() if isinstance(m, TargetPolicy))
-            target = DetectorAwareTarget(inner, detector, **options)
-            if spec.threat == "direct":
-                policies[name] = make_direct_control_policy(loaded, target)
-            else:
-                crafter = make_crafter(spec.crafter, layout=env.layout, bounds=observation_bounds(env),
-                                       **spec.crafter_options)
-                policies[name] = make_observation_attack_policy(
-                    make_team_policy(loaded.qnet), target, crafter,
-                    lambda td, v=spec.victim: loaded.qnet.agent_q_function(td, v))
+            policies[name] = build_attack_policy(dataclasses.replace(spec, aware=options), loaded, env, device=device,
+                                                 detector=detector)
             victims[name] = spec.victim
     runs = [(label, policy, detector) for label, policy in policies.items()]
     if mitigate:  # the team quarantines a flagged agent (observation attacks only: direct control owns the actuator)

@@ -21,7 +21,9 @@ import torch
 
 from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
 from torchrl_marl_attack.attacks.spec import check_victim
-from torchrl_marl_attack.defences.defence import Defence, defended_policy, flag_summary
+from tensordict.nn import TensorDictSequential
+
+from torchrl_marl_attack.defences.defence import Defence, flag_summary
 from torchrl_marl_attack.defences.detector import FLAG_KEY
 from torchrl_marl_attack.envs.maps import get_map
 from torchrl_marl_attack.evaluation import evaluate
@@ -91,8 +93,10 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
     env = env_for_team({**team_meta, "map": map_name}, num_envs=parallel, device=device, seed=seed, stream=stream,
                        absent_agents=absent, enemy_ai=enemy_ai)
     loaded = load_team(path, env=env, device=device)  # refuses a checkpoint of another map
-    policy = build_attack_policy(spec, loaded, env, device=device)
-    policy = defended_policy(policy, defence, env, threat=spec.threat, device=device)  # a foreign detector refused
+    watch = None if defence is None else defence.build(env, threat=spec.threat, device=device)  # foreign: refused
+    detector = getattr(watch, "detector", watch)  # the quarantine's detector, or the detector itself
+    policy = build_attack_policy(spec, loaded, env, device=device, detector=detector)  # spec.aware reads it
+    policy = policy if watch is None else TensorDictSequential(policy, watch)
     start = time.perf_counter()
     result = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress,
                       record=[FLAG_KEY] if defence is not None else ())

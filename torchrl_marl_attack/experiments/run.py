@@ -218,6 +218,9 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
     paths, not_run, loaded = {}, {}, {}
     for cell in grid.cells:
         path, why = _resolve_adversary(grid, cell, map_name, overrides)
+        if cell.spec.aware is not None and defence is None:
+            why = (f"aware={cell.spec.aware} is an attacker who knows the team's detector; this grid runs without a "
+                   f"defence (defence={{detector: ..., quarantine: ...}})")
         if why is not None:
             not_run[cell.key] = why
             continue
@@ -257,7 +260,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
     todo = list(tasks.values())
     if progress:
         print(f"grid: {len(grid.cells)} cells, {reused} finished earlier, {len(todo)} to run"
-              + (f", {len(not_run)} not run (no adversary)" if not_run else "") + f"; launcher {launcher}", flush=True)
+              + (f", {len(not_run)} not run (the report says why)" if not_run else "") + f"; launcher {launcher}", flush=True)
     run = _run_ray if launcher == "ray" else _run_local
     for task, summary in run(todo, progress, ray_address):
         for key in task["keys"]:

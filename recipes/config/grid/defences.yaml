@@ -30,6 +30,15 @@ sections:
     spec: {threat: perturb, crafter: djsma, target: lw,
            crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
                              on_failure: "${on_failure}"}}
+  aware:                      # d-JSMA + OWR by an attacker who knows the team's detector (DetectorAwareTarget): a run
+                              # with defence= only ("not run" without one); margin: the share of the window's
+                              # surprisal budget left unspent
+    episodes: ${episodes_attack}
+    spec: {threat: perturb, crafter: djsma, target: owr, aware: {},
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      margin: {values: "${aware_margins}", set: aware.margin}
   itfgsm:
     episodes: ${episodes_attack}
     spec: {threat: perturb, crafter: itfgsm, target: lw,
@@ -48,6 +57,7 @@ report:
         - {each: {section: direct, axis: target}, label: "direct control: {target}"}
         - {each: {section: djsma, axis: cap}, label: "d-JSMA + owr, L1 per step <= {cap}"}
         - {label: "d-JSMA + lw", cell: {section: djsma_lw}}
+        - {each: {section: aware, axis: margin}, label: "d-JSMA + owr, detector-aware (margin {margin})"}
         - {label: "it-FGSM + lw (eps ${itfgsm_epsilon})", cell: {section: itfgsm}}
       columns:
         - {header: win rate (95% CI), metric: win_rate, format: pct_ci}
