@@ -209,8 +209,10 @@ def test_compare_runs_puts_the_cells_of_several_grids_side_by_side_and_says_what
         return str(out)
 
     a = run("a", [("clean/v0-s0", {}, 0.9), ("djsma/cap=None/v0-s0", {"cap": None}, 0.1)])
-    b = run("b", [("clean/v0-s0", {}, 0.95)], defence={"detector": "d.safetensors", "quarantine": True})
+    b = run("b", [("clean/v0-s0", {}, 0.95), ("aware/v0-s0", {}, 0.6)],
+            defence={"detector": "d.safetensors", "quarantine": True})
     table = compare_runs({"undefended": a, "defended": b})
+    assert "| aware | not run | 60.0% (50.0-70.0) |\n| djsma (cap none) |" in table  # b's own cell, in b's order
     assert "Teams: undefended: `a`; defended: `b` behind detector `d.safetensors` with quarantine" in table
     assert "| clean | 90.0% (80.0-100.0) | 95.0% (85.0-105.0) |" in table
     assert "| djsma (cap none) | 10.0% (0.0-20.0) | not run |" in table

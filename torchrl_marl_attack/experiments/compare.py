@@ -1,8 +1,8 @@
 """One table across several finished grids of the same cells: the "defence x attack" table.
 
 Each defended team has its own adaptive grid run (``recipes/robustness.py --config-name defences``: attacks
-built against it); :func:`compare_runs` puts their cells side by side, one row per cell of the first
-run (in grid order), one column per run, so that a defence is read against the undefended team
+built against it); :func:`compare_runs` puts their cells side by side, one row per cell of any run
+(in grid order), one column per run, so that a defence is read against the undefended team
 on the same battles (same seed and stream) and the same attack settings::
 
     from torchrl_marl_attack.experiments.compare import compare_runs
@@ -37,7 +37,8 @@ def _fmt(summary: dict | None, metric: str) -> str:
 
 
 def compare_runs(runs: dict, metric: str = "win_rate", title: str | None = None) -> str:
-    """A Markdown table of ``metric`` (default the win rate with its 95% interval) for every cell of ``runs``.
+    """A Markdown table of ``metric`` (default the win rate with its 95% interval) for every cell of ``runs``
+    (the cells of all runs, each where its grid has it; "not run" in a column that lacks it).
 
     Args:
         runs: ``{column label: output_dir of a finished grid}`` (each with its ``results.json``).
@@ -59,10 +60,21 @@ def compare_runs(runs: dict, metric: str = "win_rate", title: str | None = None)
         defence = (data.get("meta") or {}).get("defence")
         configs[label] = f"`{team}`" + ("" if not defence else f" behind detector `{defence['detector']}`"
                                           + (" with quarantine" if defence.get("quarantine") else ""))
-    first = next(iter(loaded.values()))
+    order: list = []  # every run's cells, in grid order: a later run's extra cells after their predecessor there
+    cells: dict = {}
+    for run in loaded.values():
+        at = -1
+        for path, cell in run.items():
+            if path in cells:
+                at = order.index(path)
+                continue
+            at += 1
+            order.insert(at, path)
+            cells[path] = cell
     lines = ([f"### {title}", ""] if title else []) + ["| cell | " + " | ".join(loaded) + " |",
                                                        "|---|" + "---|" * len(loaded)]
-    for path, cell in first.items():
+    for path in order:
+        cell = cells[path]
         row = [_fmt(loaded[label].get(path, {}).get("summary"), metric) for label in loaded]
         lines.append(f"| {_cell_label(cell['key'])} | " + " | ".join(row) + " |")
     teams = {label: team for label, team in configs.items()}
