@@ -4,6 +4,9 @@
 #   python recipes/train_adversary.py team=<defended team> use_state=true total_steps=2000000 regulariser=cost \
 #       lambda_=0.02 optim.lr_end=0.00005 eval.episodes=512 threads=1 output_dir=...   (the shipped OWR's recipe)
 #   python recipes/robustness.py --config-name defences team=<defended team> adversary=<its OWR> output_dir=...
+# A defence at execution (the detector and its quarantine) is trained against with train_adversary.py defence=...:
+#   python recipes/robustness.py --config-name defences 'defence={detector: pretrained:detector_2s3z, quarantine: true}' \
+#       adversary=pretrained:owr_2s3z_quarantine output_dir=outputs/defences/quarantine
 team: pretrained:qmix_2s3z
 defence: null                # the team's defence at execution in every cell: {detector: <path or pretrained:NAME>,
                              # quarantine: true|false} (quarantine: a flagged agent acts by the monitor's prediction)
