@@ -218,3 +218,21 @@ def test_compare_runs_puts_the_cells_of_several_grids_side_by_side_and_says_what
     assert "| djsma (cap none) | 10.0% (0.0-20.0) | not run |" in table
     with pytest.raises(FileNotFoundError, match="run 'c': no results.json"):
         compare_runs({"c": str(tmp_path)})
+
+
+def test_a_partial_report_keeps_the_rows_of_the_sections_it_ran():
+    from torchrl_marl_attack.experiments import Grid, GridResults, render_report
+
+    grid = Grid.from_dict({"victims": [0], "seeds": [0], "sections": {"clean": {"episodes": 4,
+                                                                                "spec": {"threat": "none"}}}})
+    summary = {"win_rate": 0.75, "win_rate_ci95": [0.3, 0.95], "mean_return": 1.0}
+    results = GridResults(grid, {grid.cells[0].key: summary})
+    decl = {"title": "r", "tables": [
+        {"title": "both", "rows": [{"label": "clean", "cell": {"section": "clean"}},
+                                   {"label": "absent", "cell": {"section": "absent"}}],
+         "columns": [{"header": "win", "metric": "win_rate", "format": "pct"}]},
+        {"title": "absent only", "rows": [{"label": "absent", "cell": {"section": "absent"}}],
+         "columns": [{"header": "win", "metric": "win_rate", "format": "pct"}]}]}
+    text, _ = render_report(results, decl, partial=True)
+    assert "| clean | 75.0% |" in text and "| absent |" not in text
+    assert 'Left out with the sections this run did not include: 1 row(s) of "both"; absent only.' in text

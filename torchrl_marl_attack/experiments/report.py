@@ -431,7 +431,7 @@ def render_report(results: GridResults, decl: dict, header: list[str] | None = N
     """The Markdown report of ``results`` by declaration ``decl`` and the derived data for ``results.json``.
 
     ``partial``: the grid is a subset of the declared one (some sections left out on purpose): the
-    tables and claims that name a missing section are left out, and the report lists them.
+    rows, tables and claims that name a missing section are left out, and the report lists them.
     """
     ctx = _Ctx(results, decl) if _in_grid(decl.get("baseline"), results) else _Ctx(results, {})
     lines = [f"# {decl.get('title', 'Robustness report')}", ""] + list(header or [])
@@ -439,6 +439,12 @@ def render_report(results: GridResults, decl: dict, header: list[str] | None = N
     skipped = []
     for table in decl.get("tables", []):
         if partial and not _in_grid(table, results):
+            rows = table.get("rows")  # a table of rows keeps the rows of the sections this run has
+            kept = [r for r in rows or [] if _in_grid(r, results)]
+            if kept and _in_grid({k: v for k, v in table.items() if k != "rows"}, results):
+                lines += render_table({**table, "rows": kept}, results, ctx)
+                skipped.append(f"{len(rows) - len(kept)} row(s) of \"{table['title']}\"")
+                continue
             skipped.append(table["title"])
             continue
         lines += render_table(table, results, ctx)
