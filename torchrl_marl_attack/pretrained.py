@@ -322,10 +322,10 @@ PRETRAINED_ADVERSARIES = {name: f"{name}.safetensors"
                           for name in ("ow_2s3z", "owr_2s3z", "ow_obs_2s3z", "owr_obs_2s3z", "owr_2s3z_v1",
                                        "owr_2s3z_v2", "owr_2s3z_v3", "owr_2s3z_v4",
                                        "owr_2s3z_robust",  # OWR for victim 0, trained against qmix_2s3z_robust
-                                       # OWR for victims 0-3, trained against qmix_2s3z behind detector_2s3z
+                                       # OWR for victims 0-4, trained against qmix_2s3z behind detector_2s3z
                                        # + quarantine
                                        "owr_2s3z_quarantine", "owr_2s3z_quarantine_v1", "owr_2s3z_quarantine_v2",
-                                       "owr_2s3z_quarantine_v3")}
+                                       "owr_2s3z_quarantine_v3", "owr_2s3z_quarantine_v4")}
 
 
 @dataclass
