@@ -35,7 +35,7 @@ from typing import Any, Mapping
 import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
-from torchrl_marl_attack.defences.detector import FLAG_KEY, QuarantineMitigation, load_detector
+from torchrl_marl_attack.defences.detector import QuarantineMitigation, load_detector
 
 __all__ = ["Defence", "defended_policy", "flag_summary"]
 
