@@ -251,3 +251,26 @@ def test_trajectory_digest_repeats_and_tells_other_battles_apart():
     assert d() == reference                                # the same battles, bit for bit, resets included
     assert d(stream="report") != reference                 # other start positions
     assert d(enemy_ai="focus") != reference                # other dynamics from the same start
+
+
+# The battle's trajectories as of version 0.5 (seed 0 of the eval stream, 16 battles, 120 steps of random legal
+# actions, resets included), per torch build and CPU vector width: a faster step must keep them bit for bit
+# (issue 16) or explain the change. Other builds or CPUs round differently; they skip rather than guess.
+STORED_DIGESTS = {("2.13.0+cpu", "AVX512"): "841a9fe25a0073549924721906753882c0da398c65ec08f6e8086b54b11b5df5"}
+
+
+def test_the_battle_replays_the_stored_trajectories_bit_for_bit():
+    from torchrl_marl_attack.envs.digest import trajectory_digest
+    from torchrl_marl_attack.modules import RandomLegalPolicy
+
+    key = (torch.__version__, torch.backends.cpu.get_cpu_capability())
+    if key not in STORED_DIGESTS:
+        pytest.skip(f"no digest stored for torch {key[0]} on a {key[1]} CPU (stored: {sorted(STORED_DIGESTS)})")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        digest = trajectory_digest(tma.make_env("2s3z", num_envs=16, seed=0, stream="eval"), RandomLegalPolicy(seed=0),
+                                   steps=120)
+    finally:
+        torch.set_num_threads(threads)
+    assert digest == STORED_DIGESTS[key]
