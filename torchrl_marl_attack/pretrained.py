@@ -238,13 +238,19 @@ def _validated_adversary_meta(meta: dict, path) -> dict:
     _field(meta, "victim", path, int, low=0)
     if "state_dim" in meta:  # absent before the state-aware adversaries: the observation only
         _field(meta, "state_dim", path, int, low=0)
+    timing = meta.get("timing")
+    if timing is not None:  # trained under a step budget (timing="learned")
+        f = timing.get("fraction") if isinstance(timing, dict) else None
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f <= 1:
+            raise CheckpointMismatchError(f"{path}: metadata timing={timing!r} must be {{'fraction': f}} with f in (0, 1]")
     cells = meta.get("num_cells")
     if (not isinstance(cells, list) or not cells or len(cells) > 16
             or any(isinstance(c, bool) or not isinstance(c, int) or not 1 <= c <= MAX_LAYER_SIZE for c in cells)):
         raise CheckpointMismatchError(f"{path}: metadata num_cells={cells!r} must be a list of 1 to 16 layer sizes, "
                                       f"each an integer in [1, {MAX_LAYER_SIZE}]")
     with torch.device("meta"):
-        network = make_adversary_network(meta["obs_dim"], meta["n_actions"], cells, meta.get("state_dim", 0))
+        network = make_adversary_network(meta["obs_dim"], meta["n_actions"], cells, meta.get("state_dim", 0),
+                                         budgeted=adversary_budget(meta) is not None)
     _check_tensor_shapes(path, network)
     return meta
 
@@ -346,25 +352,41 @@ class Adversary:
         return int(self.metadata.get("state_dim", 0))
 
 
-def make_adversary_network(obs_dim: int, n_actions: int, num_cells=(64, 64), state_dim: int = 0) -> torch.nn.Module:
+#: what a budget-trained adversary reads of its budget after the observation and state (attacks.timing.budget_features)
+BUDGET_FEATURES = 2
+
+
+def make_adversary_network(obs_dim: int, n_actions: int, num_cells=(64, 64), state_dim: int = 0,
+                           budgeted: bool = False) -> torch.nn.Module:
     """The adversary's Q-network: TorchRL's ``MLP`` from the victim's observation (and, with
-    ``state_dim > 0``, the global state concatenated after it) to Q-values."""
+    ``state_dim > 0``, the global state concatenated after it) to Q-values. ``budgeted`` (trained
+    under a step budget, ``timing="learned"``): it also reads :data:`BUDGET_FEATURES` budget features
+    and has one more output, "do not attack"."""
     from torchrl.modules import MLP
 
-    return MLP(in_features=obs_dim + state_dim, out_features=n_actions, num_cells=list(num_cells))
+    extra = BUDGET_FEATURES if budgeted else 0
+    return MLP(in_features=obs_dim + state_dim + extra, out_features=n_actions + int(budgeted),
+               num_cells=list(num_cells))
+
+
+def adversary_budget(meta: dict) -> float | None:
+    """The step budget (fraction) an adversary was trained under, None for one trained to act at every step."""
+    timing = meta.get("timing")
+    return None if not timing else float(timing["fraction"])
 
 
 def save_adversary(path, network: torch.nn.Module, *, map_name: str, victim: int, obs_dim: int, n_actions: int,
                    num_cells, lambda_: float, team: str, config: dict | None = None, extra: dict | None = None,
-                   state_dim: int = 0, enemy_ai: str = "sticky") -> None:
+                   state_dim: int = 0, enemy_ai: str = "sticky", budget: float | None = None) -> None:
     """Writes an adversary checkpoint (safetensors + metadata), atomically.
 
     ``state_dim > 0``: the network reads the victim's observation and the global state.
+    ``budget``: trained under a step budget (``timing="learned"``), recorded as ``{"timing": {"fraction": f}}``.
     """
     tensors = {k: v.detach().cpu().contiguous() for k, v in network.state_dict().items()}
     meta = {"format": ADVERSARY_FORMAT, "map": map_name, "enemy_ai": enemy_ai, "victim": int(victim), "obs_dim": int(obs_dim),
             "n_actions": int(n_actions), "num_cells": list(num_cells), "lambda": float(lambda_), "team": team,
-            "state_dim": int(state_dim),
+            "state_dim": int(state_dim), **({"timing": {"fraction": float(budget)}} if budget is not None else {}),
             "config": config or {}, "versions": _versions(), **(extra or {})}
     atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata={"adversary": json.dumps(meta)}))
 
@@ -403,7 +425,7 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
         raise CheckpointMismatchError(f"{path} reads a state of {meta['state_dim']} features, the env's has "
                                       f"{env.observation_spec['state'].shape[-1]}")
     network = make_adversary_network(meta["obs_dim"], meta["n_actions"], meta["num_cells"],
-                                     meta.get("state_dim", 0)).to(device)
+                                     meta.get("state_dim", 0), budgeted=adversary_budget(meta) is not None).to(device)
     network.load_state_dict(load_file(path, device=str(device)))
     network.eval()
     return Adversary(network=network, metadata=meta)

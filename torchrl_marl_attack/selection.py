@@ -156,7 +156,9 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
     from torchrl_marl_attack.attacks.factory import make_direct_control_policy, make_target_policy
     from torchrl_marl_attack.evaluation import evaluate
     from torchrl_marl_attack.modules import team_env
-    from torchrl_marl_attack.pretrained import env_for_team, load_adversary, load_team, read_metadata, resolve_team_path
+    from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
+    from torchrl_marl_attack.pretrained import (adversary_budget, env_for_team, load_adversary, load_team, read_metadata,
+                                                resolve_team_path)
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
@@ -175,8 +177,14 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
             policy = make_direct_control_policy(loaded, None)
         else:
             adversary = load_adversary(path, env=env, device=device)
-            target = make_target_policy("ow", loaded, adversary.victim, env.n_agents, adversary=adversary)
-            policy = make_direct_control_policy(loaded, target)
+            budget = adversary_budget(adversary.metadata)
+            if budget is None:
+                target = make_target_policy("ow", loaded, adversary.victim, env.n_agents, adversary=adversary)
+                policy = make_direct_control_policy(loaded, target)
+            else:  # trained under a step budget: it plays under it, choosing when, as in its training
+                spec = AttackSpec("direct", target="owr", adversary=path, victim=adversary.victim, timing="learned",
+                                  timing_options={"fraction": budget})
+                policy = build_attack_policy(spec, loaded, env, device=device)
         policy = defended_policy(policy, defence, env, threat="perturb", device=device)
         summary = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress).summary()
         selection.scores.append(CandidateScore(candidate, path, _sha256(path), summary.get("win_rate"),

@@ -63,7 +63,10 @@ output_dir: outputs/train_adversary/lambda${lambda_}_victim${victim}_seed${seed}
 resume: true
 defence: null                 # train against a defended team, e.g. {detector: pretrained:detector_2s3z, quarantine: true}:
                               # the victim takes the adversary's action until flagged, then the quarantine's
-init_from: null               # warm start from an adversary checkpoint (same victim, state use and network)
+init_from: null               # warm start from an adversary checkpoint (same victim, state use and network; an
+                              # every-step one for a timing run: its weights, the budget inputs and "do not attack" added)
+timing: null                  # {fraction: f}: train under a step budget (at most f of each battle's steps attacked): the
+                              # adversary also chooses "do not attack" and reads its budget; evaluate with timing=learned
 checkpoint_interval: 25000
 
 # Hydra writes nothing of its own: no run folder, no .hydra/, no log file (logs go to the console),

@@ -9,7 +9,8 @@ from torchrl_marl_attack.attacks.observation import ObservationAttack
 from torchrl_marl_attack.attacks.several import (JointQMixWorst, JointTargetView, SeveralVictimsAttack,
                                                  SeveralVictimsOutcome)
 from torchrl_marl_attack.attacks.targets import DirectControl
-from torchrl_marl_attack.attacks.timing import AttackTiming
+from torchrl_marl_attack.attacks.timing import (LEARNED_TIMINGS, AttackTiming, BudgetDecision, BudgetedLearnedTarget,
+                                                check_learned_budget)
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
 from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
 from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
@@ -17,6 +18,7 @@ from torchrl_marl_attack.envs.tasks import observation_bounds
 from torchrl_marl_attack.modules.qnet import make_team_policy
 from torchrl_marl_attack.pretrained import (
     PRETRAINED_ADVERSARIES,
+    adversary_budget,
     load_adversary,
     load_pretrained_adversary,
     resolve_adversary_path,
@@ -58,7 +60,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
       (step 1 needs only black-box access to the team's actions for OW / OWR; LW and QMIX
       Worst read Q-values, which a query-only attacker has).
 
-    With ``spec.timing`` ``gap`` or ``random``, an
+    With ``spec.timing`` ``gap``, ``advantage`` or ``random``, an
     :class:`~torchrl_marl_attack.attacks.timing.AttackTiming` after the target policy decides
     which steps are attacked (direct control and observation attacks alike). With
     ``spec.victims``, every victim of the subset is attacked each step, each toward its own
@@ -117,6 +119,13 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
     if spec.aware is not None and detector is None:
         raise ValueError(f"aware={spec.aware}: the detector-aware attacker needs the defended team's detector "
                          f"(build_attack_policy(..., detector=...); in a grid or evaluate_attack, defence=...)")
+    if spec.timing == "learned":  # an adversary trained under the budget decides when (one victim: AttackSpec)
+        team_policy = make_team_policy(team.qnet)
+        timed = _budgeted_target(spec, env, victim, device)
+        if spec.threat == "direct":
+            return TensorDictSequential(team_policy, timed, DirectControl(victim)).to(device)
+        return make_observation_attack_policy(team_policy, timed, crafter, _victim_q(spec, team, victim, crafter)
+                                              ).to(device)
     victims = spec.victims or [victim]
     for v in victims:
         check_victim(v, env.n_agents)
@@ -131,13 +140,15 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
         from torchrl_marl_attack.defences.detector import DetectorAwareTarget
 
         targets = [DetectorAwareTarget(targets[0], detector, **spec.aware)]
-    timing = None if spec.timing == "every" else AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
     team_policy = make_team_policy(team.qnet)
+    timing = None if spec.timing == "every" else AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
     first = (team_policy,) if timing is None else (team_policy, timing)
     first = first if joint is None else (*first, joint)
     if spec.threat == "direct":
         if timing is None and len(victims) == 1:
             return make_direct_control_policy(team, targets[0])
+        if spec.timing in LEARNED_TIMINGS:  # it reads the target's choice and values (one victim: AttackSpec)
+            return TensorDictSequential(team_policy, targets[0], timing, DirectControl(victim)).to(device)
         pairs = [m for t in targets for m in (t, DirectControl(t.victim))]
         return TensorDictSequential(*first, *pairs).to(device)
     tracker = None
@@ -148,10 +159,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
     def victim_q(v):
         if tracker is not None:
             return tracker.q_of(v)
-        white_box = lambda td: team.qnet.agent_q_function(td, v)  # noqa: E731
-        if spec.access == "queries":
-            return QueryAccess(white_box, feature_mask=crafter.feature_mask, **spec.access_options)
-        return white_box
+        return _victim_q(spec, team, v, crafter)
 
     after = () if tracker is None else (tracker,)
     if len(victims) == 1:  # without timing: the 0.5 composition, module for module
@@ -159,6 +167,28 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
         return (TensorDictSequential(attack, *after) if after else attack).to(device)
     several = SeveralVictimsAttack(targets, [ObservationAttack(crafter, victim_q(v), victim=v) for v in victims])
     return TensorDictSequential(*first, several, team_policy, SeveralVictimsOutcome(victims), *after).to(device)
+
+
+def _victim_q(spec: AttackSpec, team, victim: int, crafter):
+    """The victim's Q-function as the crafter may read it: the white box, or query-only access to it."""
+    white_box = lambda td: team.qnet.agent_q_function(td, victim)  # noqa: E731
+    if spec.access == "queries":
+        return QueryAccess(white_box, feature_mask=crafter.feature_mask, **spec.access_options)
+    return white_box
+
+
+def _budgeted_target(spec: AttackSpec, env, victim: int, device) -> TensorDictSequential:
+    """``timing="learned"``: the budget-trained adversary's choice, then the step's decision (attacks.timing)."""
+    fraction = float(spec.timing_options["fraction"])
+    adversary = _adversary(spec, env, victim, device)
+    check_learned_budget(adversary_budget(adversary.metadata), fraction, spec.adversary or "the shipped one")
+    if adversary.victim != victim:
+        raise ValueError(f"the {spec.target} adversary was trained for victim {adversary.victim}, not victim {victim}")
+    target = BudgetedLearnedTarget(adversary.network, victim, fraction, env.task.episode_limit,
+                                   state_key="state" if adversary.state_dim else None)
+    timed = TensorDictSequential(target, BudgetDecision(victim, env.n_actions))
+    timed.victim = victim  # what make_observation_attack_policy reads of a target policy
+    return timed
 
 
 def _adversary(spec: AttackSpec, env, victim: int, device):

@@ -29,7 +29,7 @@ from typing import Any, Mapping
 
 from torchrl_marl_attack.attacks.access import ACCESS, check_access_options
 from torchrl_marl_attack.attacks.several import check_victims
-from torchrl_marl_attack.attacks.timing import TIMINGS, check_timing_options
+from torchrl_marl_attack.attacks.timing import LEARNED_TIMINGS, TIMINGS, check_timing_options
 from torchrl_marl_attack.attacks.factory import CRAFTERS, TARGET_POLICIES, check_crafter_options
 from torchrl_marl_attack.pretrained import PRETRAINED, PRETRAINED_ADVERSARIES
 from torchrl_marl_attack.seeding import check_seed
@@ -139,9 +139,13 @@ class AttackSpec:
             ``{"estimator": "zoo", "max_queries": 200}`` or ``{"surrogate": "pretrained:NAME"}``.
         timing: when the attack runs (``direct`` and ``perturb``), one of
             :data:`~torchrl_marl_attack.attacks.timing.TIMINGS`: ``every`` step (default),
-            ``gap`` (where the victim's Q-value gap is at least ``threshold``) or ``random``,
-            both on at most ``fraction`` of each battle's steps.
-        timing_options: ``{"fraction": f, "threshold": t}`` (``gap``) or ``{"fraction": f}`` (``random``).
+            ``gap`` (where the victim's Q-value gap is at least ``threshold``), ``advantage``
+            (OW / OWR only: where the adversary values its target above the victim's own action
+            by at least ``threshold``), ``learned`` (an OW / OWR ``adversary`` trained under
+            this budget decides, "do not attack" among its actions) or ``random``, each on at
+            most ``fraction`` of each battle's steps.
+        timing_options: ``{"fraction": f, "threshold": t}`` (``gap``, ``advantage``) or ``{"fraction": f}``
+            (``learned``, ``random``).
         victims: several attacked agents at once (``direct`` and ``perturb``), distinct indices
             that include ``victim`` (the cell's key); each gets its own target policy (OW / OWR:
             the adversary shipped for it) and crafter call
@@ -227,6 +231,13 @@ class AttackSpec:
             raise ValueError(f"timing {timing!r} decides when an attack runs; threat model {threat!r} has none "
                              f"(use 'direct' or 'perturb')")
         set_("timing_options", check_timing_options(timing, _options(self.timing_options, "timing_options")))
+        if timing in LEARNED_TIMINGS and (self.target not in LEARNED_TARGETS or len(self.victims or [self.victim]) > 1):
+            raise ValueError(f"timing {timing!r} is the learned adversary's own: it needs target 'ow' or 'owr' "
+                             f"(valid: {list(LEARNED_TARGETS)}) and one victim; this spec has target {self.target!r}, "
+                             f"victims {self.victims or [self.victim]}")
+        if timing == "learned" and access == "transfer":
+            raise ValueError("timing 'learned' reads the budget-trained adversary's choice; with access 'transfer' "
+                             "use timing 'advantage', 'gap' or 'random'")
         if self.victims is not None:
             victims = check_victims(self.victims)
             if threat not in ("direct", "perturb"):

@@ -30,10 +30,12 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_marl_attack.modules.heuristic import sample_legal
 
 __all__ = ["TargetPolicy", "RandomTarget", "LocalWorstTarget", "QMixWorstTarget", "LearnedTarget", "DirectControl",
-           "TARGET_KEY", "VICTIM_MASK_KEY"]
+           "TARGET_KEY", "VICTIM_MASK_KEY", "ADVERSARY_VALUE_KEY"]
 
 TARGET_KEY = ("attack", "target_action")
 VICTIM_MASK_KEY = ("attack", "victim_action_mask")
+#: a learned target's Q-values for the victim's actions (higher: worse for the team), read by the learned timing
+ADVERSARY_VALUE_KEY = ("attack", "adversary_value")
 MASK_KEY = ("agents", "action_mask")
 VALUE_KEY = ("agents", "action_value")
 CHOSEN_KEY = ("agents", "chosen_action_value")
@@ -168,6 +170,7 @@ class LearnedTarget(TargetPolicy):
         self.adversary = adversary
         self.obs_key, self.state_key = obs_key, state_key
         self.in_keys = [MASK_KEY, obs_key] + ([state_key] if state_key is not None else [])
+        self.out_keys = [TARGET_KEY, VICTIM_MASK_KEY, ADVERSARY_VALUE_KEY]
 
     def adversary_input(self, tensordict) -> torch.Tensor:
         """The victim's observation, with the global state after it when ``state_key`` is set."""
@@ -177,7 +180,9 @@ class LearnedTarget(TargetPolicy):
         return torch.cat([obs, tensordict.get(self.state_key)], dim=-1)
 
     def choose(self, tensordict, mask):
-        return self.adversary(self.adversary_input(tensordict)).masked_fill(~mask, -torch.inf).argmax(-1)
+        q = self.adversary(self.adversary_input(tensordict))
+        tensordict.set(ADVERSARY_VALUE_KEY, q.detach())  # what each action is worth to the adversary (attacks.timing)
+        return q.masked_fill(~mask, -torch.inf).argmax(-1)
 
 
 class DirectControl(TensorDictModuleBase):

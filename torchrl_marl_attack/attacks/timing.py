@@ -9,9 +9,17 @@ and :class:`~torchrl_marl_attack.attacks.ObservationAttack` obey:
 
 * ``timing="gap"``: attack where the victim's preference gap (max minus min of its clean
   Q-values over its legal actions) is at least ``threshold``;
+* ``timing="advantage"``: the every-step adversary's timing. A learned target (OW / OWR) values every
+  action of the victim by what it costs the team (its DQN's Q-values, the team return
+  negated), "do not attack" included: that is the victim's own action. Attack where the
+  adversary's value of its target exceeds its value of the victim's own action by at least
+  ``threshold``, i.e. where the adversary expects forcing its target now to matter;
+* ``timing="learned"``: an adversary trained under the budget (``train_adversary`` with
+  ``timing={fraction: f}``: its actions are the victim's plus "do not attack", its input
+  includes what is left of the budget) decides, :class:`BudgetedLearnedTarget`;
 * ``timing="random"``: attack with probability ``fraction`` each step (the baseline);
 
-both within the budget: at step ``t`` of a battle (from 0) an attack is allowed only while
+all within the budget: at step ``t`` of a battle (from 0) an attack is allowed only while
 the battle's attacked steps stay at most ``fraction * (t + 1)``, so that no battle is ever
 attacked on more than that fraction of its steps, however long it lasts (unused budget
 carries over to later steps; with a fraction below 1 the first step is never attacked). The counters live in the TensorDict
@@ -36,21 +44,48 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["TIMINGS", "TIMING_OPTIONS", "AttackTiming", "check_timing_options", "preference_gap", "SCHEDULED_KEY"]
+from torchrl_marl_attack.attacks.targets import ADVERSARY_VALUE_KEY, TARGET_KEY
 
-#: ``every``: the paper's attacker (every step); ``gap``: the strategically-timed rule; ``random``: its baseline.
-TIMINGS = ("every", "gap", "random")
+__all__ = ["TIMINGS", "TIMING_OPTIONS", "LEARNED_TIMINGS", "AttackTiming", "BudgetedLearnedTarget", "BudgetDecision",
+           "budget_features", "budget_action_mask", "check_timing_options", "check_learned_budget", "preference_gap", "adversary_advantage",
+           "SCHEDULED_KEY", "TIMED_ACTION_KEY", "TIMED_MASK_KEY", "BUDGET_KEY"]
+
+#: ``every``: the paper's attacker (every step); ``gap``: the strategically-timed rule; ``advantage``: the
+#: every-step adversary's values decide; ``learned``: an adversary trained under the budget decides;
+#: ``random``: their baseline.
+TIMINGS = ("every", "gap", "advantage", "learned", "random")
 
 #: each timing's options with their defaults (None: required)
-TIMING_OPTIONS = {"every": {}, "gap": {"fraction": None, "threshold": None}, "random": {"fraction": None}}
+TIMING_OPTIONS = {"every": {}, "gap": {"fraction": None, "threshold": None},
+                  "advantage": {"fraction": None, "threshold": None}, "learned": {"fraction": None},
+                  "random": {"fraction": None}}
+
+#: the timings that read a learned target's Q-values (``ADVERSARY_VALUE_KEY``), so need OW / OWR; ``learned``
+#: needs one trained under the budget (:class:`BudgetedLearnedTarget`)
+LEARNED_TIMINGS = ("advantage", "learned")
 
 SCHEDULED_KEY = ("attack", "scheduled")
+TIMED_ACTION_KEY, TIMED_MASK_KEY = ("attack", "timed_action"), ("attack", "timed_action_mask")
+BUDGET_KEY = ("attack", "budget")
 _STEPS, _ATTACKED = ("attack", "timing_steps"), ("attack", "timing_attacked")
+BUDGET_STEPS_KEY, BUDGET_ATTACKED_KEY = _STEPS, _ATTACKED
 
 
 def preference_gap(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Max minus min of Q-values ``q`` [..., n] over the legal actions ``mask`` [..., n] (the timed rule's signal)."""
     return q.masked_fill(~mask, -torch.inf).amax(-1) - q.masked_fill(~mask, torch.inf).amin(-1)
+
+
+def adversary_advantage(adversary_q: torch.Tensor, target: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
+    """The adversary's value of its ``target`` minus that of the victim's ``own`` action, [B] (the learned timing's signal).
+
+    ``adversary_q`` [B, n]: a learned target's Q-values (higher: worse for the team); ``target``,
+    ``own`` [B]: action indices. Zero where the victim would take the target anyway.
+
+        >>> adversary_advantage(torch.tensor([[0.0, 2.0, 5.0]]), torch.tensor([2]), torch.tensor([1]))
+        tensor([3.])
+    """
+    return adversary_q.gather(-1, target[..., None]).squeeze(-1) - adversary_q.gather(-1, own[..., None]).squeeze(-1)
 
 
 def check_timing_options(timing: str, options: Mapping | None) -> dict:
@@ -81,31 +116,36 @@ def check_timing_options(timing: str, options: Mapping | None) -> dict:
     if "threshold" in options:
         t = options["threshold"]
         if isinstance(t, bool) or not isinstance(t, (int, float)) or t < 0:
-            raise ValueError(f"timing option threshold (the victim's Q-value gap) must be a number >= 0, got {t!r}")
+            what = "the adversary's value gain" if timing == "advantage" else "the victim's Q-value gap"
+            raise ValueError(f"timing option threshold ({what}) must be a number >= 0, got {t!r}")
     return options
 
 
 class AttackTiming(TensorDictModuleBase):
     """Writes ``("attack", "scheduled")``: whether this step of each battle is attacked (module docstring).
 
-    Place it after the team's clean pass (it reads ``("agents", "action_value")``) and before
+    Place it after the team's clean pass (it reads ``("agents", "action_value")``) and the
+    target policy (``advantage`` reads the target and the learned target's Q-values), before
     the attack.
 
     Args:
         victim: the attacked agent.
-        timing: ``"gap"`` or ``"random"``.
+        timing: ``"gap"``, ``"advantage"`` or ``"random"``.
         fraction: the most of each battle's steps that may be attacked, in (0, 1].
-        threshold: ``gap`` only: the victim's Q-value gap from which a step is worth attacking.
+        threshold: ``gap``: the victim's Q-value gap from which a step is worth attacking;
+            ``advantage``: the adversary's value gain (see :func:`adversary_advantage`).
         seed: ``random`` only: seed of its draws.
     """
 
     def __init__(self, victim: int, timing: str, fraction: float, threshold: float | None = None, seed: int = 0,
                  group: str = "agents"):
         super().__init__()
-        check_timing_options(timing, {"fraction": fraction, **({"threshold": threshold} if timing == "gap" else {})})
+        check_timing_options(timing, {"fraction": fraction, **({"threshold": threshold} if timing != "random" else {})})
         self.victim, self.timing, self.fraction, self.threshold, self.seed = victim, timing, float(fraction), threshold, seed
         self.value_key, self.mask_key = (group, "action_value"), (group, "action_mask")
         self.in_keys = [self.value_key, self.mask_key, "is_init", _STEPS, _ATTACKED]
+        if timing == "advantage":
+            self.in_keys += [ADVERSARY_VALUE_KEY, TARGET_KEY, (group, "action")]
         self.out_keys = [SCHEDULED_KEY, ("next", *_STEPS), ("next", *_ATTACKED)]
         self._generator = None
 
@@ -114,18 +154,18 @@ class AttackTiming(TensorDictModuleBase):
         B, device = q.shape[0], q.device
         mask = tensordict.get(self.mask_key, None)
         mask = torch.ones_like(q, dtype=torch.bool) if mask is None else mask[:, self.victim]
-        steps = tensordict.get(_STEPS, None)
-        attacked = tensordict.get(_ATTACKED, None)
-        steps = torch.zeros(B, dtype=torch.long, device=device) if steps is None else steps
-        attacked = torch.zeros(B, dtype=torch.long, device=device) if attacked is None else attacked
-        is_init = tensordict.get("is_init", None)
-        if is_init is not None:  # a new battle: a fresh budget
-            new = is_init.reshape(B)
-            steps, attacked = steps.masked_fill(new, 0), attacked.masked_fill(new, 0)
-        allowed = (attacked + 1).double() <= self.fraction * (steps + 1).double() + 1e-9
+        steps, attacked = budget_counters(tensordict, B, device)
+        allowed = budget_allows(steps, attacked, self.fraction)
         choice = mask.sum(-1) > 1  # a dead victim (no-op only) is never worth a step of budget
         if self.timing == "gap":
             want = preference_gap(q, mask) >= self.threshold
+        elif self.timing == "advantage":
+            adversary_q = tensordict.get(ADVERSARY_VALUE_KEY, None)
+            if adversary_q is None:
+                raise KeyError(f"timing 'advantage' reads {ADVERSARY_VALUE_KEY}, which a learned target (OW / OWR) "
+                               "writes: place AttackTiming after it")
+            own = tensordict.get(self.in_keys[-1])[:, self.victim]
+            want = adversary_advantage(adversary_q, tensordict.get(TARGET_KEY), own) >= self.threshold
         else:
             if self._generator is None or self._generator.device != device:
                 self._generator = torch.Generator(device=device)
@@ -135,4 +175,127 @@ class AttackTiming(TensorDictModuleBase):
         tensordict.set(SCHEDULED_KEY, scheduled)
         tensordict.set(("next", *_STEPS), steps + 1)
         tensordict.set(("next", *_ATTACKED), attacked + scheduled.long())
+        return tensordict
+
+
+def budget_counters(tensordict: TensorDictBase, batch: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """This step's (steps so far, steps attacked so far) per battle [B] long, zeroed where a battle starts."""
+    steps = tensordict.get(_STEPS, None)
+    attacked = tensordict.get(_ATTACKED, None)
+    steps = torch.zeros(batch, dtype=torch.long, device=device) if steps is None else steps
+    attacked = torch.zeros(batch, dtype=torch.long, device=device) if attacked is None else attacked
+    is_init = tensordict.get("is_init", None)
+    if is_init is not None:  # a new battle: a fresh budget
+        new = is_init.reshape(batch)
+        steps, attacked = steps.masked_fill(new, 0), attacked.masked_fill(new, 0)
+    return steps, attacked
+
+
+def budget_allows(steps: torch.Tensor, attacked: torch.Tensor, fraction: float) -> torch.Tensor:
+    """Whether attacking at this step keeps the battle within ``fraction`` of its steps so far, [B] bool."""
+    return (attacked + 1).double() <= fraction * (steps + 1).double() + 1e-9
+
+
+def budget_features(steps: torch.Tensor, attacked: torch.Tensor, fraction: float, episode_limit: int) -> torch.Tensor:
+    """What a budget-trained adversary reads of its budget, [B, 2]: attacks it may still make now, time elapsed.
+
+    ``fraction * (t + 1) - attacked`` (>= 1: it may attack at step ``t``) over ``fraction * episode_limit``,
+    and ``t / episode_limit``.
+    """
+    allowance = (fraction * (steps + 1).double() - attacked.double()) / (fraction * episode_limit)
+    return torch.stack([allowance, steps.double() / episode_limit], -1).float()
+
+
+def budget_action_mask(victim_mask: torch.Tensor, steps: torch.Tensor, attacked: torch.Tensor,
+                       fraction: float) -> torch.Tensor:
+    """The budget-trained adversary's legal actions [B, n + 1]: the victim's legal ones where the budget allows an
+    attack and the victim has a choice, and always the last, "do not attack"."""
+    attack = budget_allows(steps, attacked, fraction) & (victim_mask.sum(-1) > 1)
+    no_attack = torch.ones_like(victim_mask[..., :1])
+    return torch.cat([victim_mask & attack[..., None], no_attack], -1)
+
+
+def check_learned_budget(trained: float | None, fraction: float, adversary: str) -> None:
+    """Refuses ``timing="learned"`` with ``fraction`` for an adversary trained under another budget (``trained``,
+    None: trained to act at every step)."""
+    if trained is None or abs(trained - fraction) > 1e-9:
+        raise ValueError(f"timing 'learned' with fraction {fraction} needs an adversary trained under that budget "
+                         f"(recipes/train_adversary.py 'timing={{fraction: {fraction}}}'); adversary {adversary} was "
+                         f"trained " + ("to act at every step" if trained is None else f"under fraction {trained}"))
+
+
+class BudgetedLearnedTarget(TensorDictModuleBase):
+    """A learned adversary trained under a step budget: it chooses the victim's action or "do not attack".
+
+    The learned timing proper (``timing="learned"``): the adversary's network (trained by
+    ``train_adversary`` with ``timing={fraction: f}``) reads the victim's observation (and the
+    state), then :func:`budget_features`, and has one Q-value per victim action plus a last one,
+    "do not attack". Legal: :func:`budget_action_mask`. Writes ``("attack", "timed_action")``
+    (the greedy legal choice in ``0..n``) and its mask ``("attack", "timed_action_mask")`` (what an
+    exploration module reads in training), :data:`ADVERSARY_VALUE_KEY` (its values of the victim's
+    actions), and the budget's input. :class:`BudgetDecision` after it turns the choice into the
+    target and ``("attack", "scheduled")``.
+
+    Args:
+        adversary: the network ``[*B, obs (+ state) + 2] -> [*B, n_actions + 1]``.
+        victim, fraction: the attacked agent, the most of each battle's steps attacked.
+        episode_limit: the battle's step limit (the budget's time scale).
+        state_key: the global state's key when the adversary reads it.
+    """
+
+    def __init__(self, adversary: torch.nn.Module, victim: int, fraction: float, episode_limit: int,
+                 state_key=None, group: str = "agents"):
+        super().__init__()
+        check_timing_options("learned", {"fraction": fraction})
+        self.adversary, self.victim, self.fraction = adversary, int(victim), float(fraction)
+        self.episode_limit, self.state_key = int(episode_limit), state_key
+        self.obs_key, self.mask_key = (group, "observation"), (group, "action_mask")
+        self.in_keys = [self.obs_key, self.mask_key, "is_init", _STEPS, _ATTACKED] + ([state_key] if state_key else [])
+        self.out_keys = [TIMED_ACTION_KEY, TIMED_MASK_KEY, ADVERSARY_VALUE_KEY, BUDGET_KEY, _STEPS, _ATTACKED]
+
+    def adversary_input(self, tensordict: TensorDictBase, budget: torch.Tensor) -> torch.Tensor:
+        parts = [tensordict.get(self.obs_key)[..., self.victim, :]]
+        if self.state_key is not None:
+            parts.append(tensordict.get(self.state_key))
+        return torch.cat(parts + [budget], dim=-1)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        victim_mask = tensordict.get(self.mask_key)[:, self.victim]
+        B = victim_mask.shape[0]
+        steps, attacked = budget_counters(tensordict, B, victim_mask.device)
+        budget = budget_features(steps, attacked, self.fraction, self.episode_limit)
+        legal = budget_action_mask(victim_mask, steps, attacked, self.fraction)
+        q = self.adversary(self.adversary_input(tensordict, budget))
+        tensordict.set(TIMED_ACTION_KEY, q.masked_fill(~legal, -torch.inf).argmax(-1))
+        tensordict.set(TIMED_MASK_KEY, legal)
+        tensordict.set(ADVERSARY_VALUE_KEY, q[..., :-1].detach())
+        tensordict.set(BUDGET_KEY, budget)
+        tensordict.set(_STEPS, steps)  # this step's counters (zeroed where a battle starts), for BudgetDecision
+        tensordict.set(_ATTACKED, attacked)
+        return tensordict
+
+
+class BudgetDecision(TensorDictModuleBase):
+    """Turns a :class:`BudgetedLearnedTarget`'s choice (maybe explored) into the attack of this step.
+
+    A choice below ``n_actions`` is the target (``("attack", "target_action")``) and the step is
+    attacked (``("attack", "scheduled")``); the last is "do not attack" (the target is then the
+    victim's own action, nothing is attacked). Writes the next step's budget counters.
+    """
+
+    def __init__(self, victim: int, n_actions: int, group: str = "agents"):
+        super().__init__()
+        self.victim, self.n_actions = int(victim), int(n_actions)
+        self.action_key = (group, "action")
+        self.in_keys = [TIMED_ACTION_KEY, self.action_key, _STEPS, _ATTACKED]
+        self.out_keys = [TARGET_KEY, SCHEDULED_KEY, ("next", *_STEPS), ("next", *_ATTACKED)]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        choice = tensordict.get(TIMED_ACTION_KEY)
+        scheduled = choice < self.n_actions
+        own = tensordict.get(self.action_key)[:, self.victim]
+        tensordict.set(TARGET_KEY, torch.where(scheduled, choice, own))
+        tensordict.set(SCHEDULED_KEY, scheduled)
+        tensordict.set(("next", *_STEPS), tensordict.get(_STEPS) + 1)
+        tensordict.set(("next", *_ATTACKED), tensordict.get(_ATTACKED) + scheduled.long())
         return tensordict

@@ -25,11 +25,13 @@ from pathlib import Path
 from torchrl_marl_attack.attacks import make_crafter
 from torchrl_marl_attack.attacks.access import load_surrogate
 from torchrl_marl_attack.attacks.spec import AttackSpec
+from torchrl_marl_attack.attacks.timing import check_learned_budget
 from torchrl_marl_attack.defences.defence import Defence
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
 from torchrl_marl_attack.envs.tasks import observation_bounds
 from torchrl_marl_attack.experiments.grid import Cell, CellKey, Grid
 from torchrl_marl_attack.pretrained import (
+    adversary_budget,
     load_adversary,
     load_team,
     pretrained_adversary_path,
@@ -230,6 +232,12 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
         if path is not None and loaded[path].victim != cell.key.victim:
             raise ValueError(f"cell {cell.key}: adversary {path} was trained for victim {loaded[path].victim}, "
                              f"not victim {cell.key.victim}")
+        if cell.spec.timing == "learned":  # an adversary trained under another budget (or none): before any battle
+            try:
+                check_learned_budget(adversary_budget(loaded[path].metadata) if path else None,
+                                     float(cell.spec.timing_options["fraction"]), path or "the shipped one")
+            except ValueError as e:
+                raise ValueError(f"cell {cell.key}: {e}") from None
         if cell.spec.crafter is not None:
             make_crafter(cell.spec.crafter, layout=env.layout, bounds=observation_bounds(env), **cell.spec.crafter_options)
         if cell.spec.access == "transfer":  # a surrogate of another map or size: refused before any battle

@@ -42,23 +42,29 @@ from tqdm.auto import tqdm
 
 import torchrl_marl_attack as tma
 from torchrl_marl_attack.attacks import TARGET_KEY, VICTIM_MASK_KEY, DirectControl, LearnedTarget
+from torchrl_marl_attack.attacks.timing import (BUDGET_ATTACKED_KEY, BUDGET_KEY, BUDGET_STEPS_KEY, TIMED_ACTION_KEY,
+                                                TIMED_MASK_KEY, BudgetDecision, BudgetedLearnedTarget,
+                                                budget_action_mask, budget_features, check_timing_options)
 from torchrl_marl_attack.defences.defence import Defence
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import make_team_policy, team_env
 from torchrl_marl_attack.objectives import OWRLoss
-from torchrl_marl_attack.pretrained import (load_adversary, load_team, make_adversary_network, read_metadata,
+from torchrl_marl_attack.pretrained import (adversary_budget, load_adversary, load_team, make_adversary_network, read_metadata,
                                             resolve_adversary_path, resolve_team_path, save_adversary, trained_enemy_ai)
 from torchrl_marl_attack.envs.torchrl_env import check_device
 from torchrl_marl_attack.seeding import seed_record
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
-def transitions(batch: TensorDict, target: LearnedTarget) -> TensorDict:
+def transitions(batch: TensorDict, target: LearnedTarget | BudgetedLearnedTarget) -> TensorDict:
     """The victim's single-agent transitions out of a collector batch [N, L] -> [N * L].
 
     ``observation`` is what the adversary reads (``target.adversary_input``: the
-    victim's observation, and the global state after it for a state-aware adversary).
+    victim's observation, and the global state after it for a state-aware adversary; a
+    budget-trained adversary's budget features after them, its action "do not attack" the last).
     """
+    if isinstance(target, BudgetedLearnedTarget):
+        return _budget_transitions(batch, target)
     v = target.victim
     nxt = batch.get("next")
     view = target.adversary_input
@@ -74,6 +80,51 @@ def transitions(batch: TensorDict, target: LearnedTarget) -> TensorDict:
             "terminated": nxt.get("terminated"),
         },
     }, batch.batch_size).reshape(-1)
+
+
+def _budget_transitions(batch: TensorDict, target: BudgetedLearnedTarget) -> TensorDict:
+    """:func:`transitions` of a budget-trained adversary: actions ``0..n`` ("do not attack" last), the budget in
+    its input, and its legal actions (:func:`~torchrl_marl_attack.attacks.timing.budget_action_mask`) at both ends."""
+    v, f, limit = target.victim, target.fraction, target.episode_limit
+    nxt = batch.get("next")
+    steps, attacked = nxt.get(BUDGET_STEPS_KEY), nxt.get(BUDGET_ATTACKED_KEY)  # the next step's counters
+    victim_q = batch.get(("agents", "action_value"))[..., v, :]
+    legal = batch.get(("agents", "action_mask"))[..., v, :]
+    # not attacking leaves the victim its own best action: a d_diff of 0 for OWR's regulariser
+    own_value = victim_q.masked_fill(~legal, -torch.inf).amax(-1, keepdim=True)
+    next_mask = nxt.get(("agents", "action_mask"))[..., v, :]
+    return TensorDict({
+        "observation": target.adversary_input(batch, batch.get(BUDGET_KEY)),
+        "action": batch.get(TIMED_ACTION_KEY),
+        "action_mask": batch.get(TIMED_MASK_KEY),
+        "victim_action_value": torch.cat([victim_q, own_value], -1),
+        "next": {
+            "observation": target.adversary_input(nxt, budget_features(steps, attacked, f, limit)),
+            "action_mask": budget_action_mask(next_mask, steps, attacked, f),
+            "reward": -nxt.get("reward"),
+            "terminated": nxt.get("terminated"),
+        },
+    }, batch.batch_size).reshape(-1)
+
+
+def _expand_for_budget(network: torch.nn.Module, every_step: torch.nn.Module) -> None:
+    """Warm-starts a budget-trained adversary from an every-step one: the same weights, zero weights from the
+    budget features, and "do not attack" valued as the mean of the victim's actions (so the best of them is
+    preferred at first: it starts as the every-step adversary spending its budget as soon as it may)."""
+    new, old = network.state_dict(), every_step.state_dict()
+    weights = [k for k in old if k.endswith("weight")]
+    first, last = weights[0], weights[-1]
+    for k, value in old.items():
+        target = new[k]
+        if k == first:
+            target.zero_()
+            target[:, :value.shape[1]] = value
+        elif k == last or k == last.replace("weight", "bias"):
+            target[:value.shape[0]] = value
+            target[value.shape[0]:] = value.mean(0)
+        else:
+            target.copy_(value)
+    network.load_state_dict(new)
 
 
 def train_adversary(cfg: DictConfig) -> dict:
@@ -96,7 +147,16 @@ def train_adversary(cfg: DictConfig) -> dict:
     env = team_env(base, team.qnet)
     obs_dim, n_actions = base.layout.size, base.n_actions
     state_dim = base.observation_spec["state"].shape[-1] if cfg.get("use_state", False) else 0
-    network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells, state_dim).to(device)
+    # timing={fraction: f}: trained under a step budget, its actions the victim's plus "do not attack"
+    fraction = None
+    if cfg.get("timing"):
+        timing = OmegaConf.to_container(cfg.timing, resolve=True) if isinstance(cfg.timing, DictConfig) else cfg.timing
+        if not isinstance(timing, dict) or set(timing) != {"fraction"}:
+            raise ValueError(f"timing={timing!r}: give {{fraction: f}} (the most of each battle's steps attacked), "
+                             "or null to attack at every step")
+        fraction = float(check_timing_options("learned", timing)["fraction"])
+    network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells, state_dim,
+                                     budgeted=fraction is not None).to(device)
     if cfg.get("init_from"):  # warm start (an ATLA phase continues the previous phase's adversary)
         init = load_adversary(resolve_adversary_path(str(cfg.init_from)), env=base, device=device)
         if (init.metadata["victim"], init.metadata.get("state_dim", 0), list(init.metadata["num_cells"])) != \
@@ -104,7 +164,14 @@ def train_adversary(cfg: DictConfig) -> dict:
             raise ValueError(f"init_from {cfg.init_from}: victim {init.metadata['victim']}, state_dim "
                              f"{init.metadata.get('state_dim', 0)}, num_cells {init.metadata['num_cells']} != this "
                              f"run's victim {cfg.victim}, state_dim {state_dim}, num_cells {list(cfg.network.num_cells)}")
-        network.load_state_dict(init.network.state_dict())
+        init_budget = adversary_budget(init.metadata)
+        if init_budget is None and fraction is not None:
+            _expand_for_budget(network, init.network)
+        elif init_budget != fraction:
+            raise ValueError(f"init_from {cfg.init_from} was trained under step budget {init_budget}, this run's is "
+                             f"{fraction}")
+        else:
+            network.load_state_dict(init.network.state_dict())
     value_module = TensorDictModule(network, in_keys=["observation"], out_keys=["action_value"])
     loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q,
                    regulariser=str(cfg.get("regulariser", "softmax")))
@@ -127,15 +194,21 @@ def train_adversary(cfg: DictConfig) -> dict:
     defence = Defence.from_dict(OmegaConf.to_container(cfg.defence, resolve=True) if cfg.get("defence") else None)
     watch = () if defence is None else (defence.build(base, threat="perturb", device=device),)
     team_policy = make_team_policy(team.qnet)
-    target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents,
-                           state_key="state" if state_dim else None)
-    exploration = EGreedyModule(Categorical(n_actions, shape=(cfg.env.num_envs,), device=device),
+    state_key = "state" if state_dim else None
+    if fraction is None:
+        target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents, state_key=state_key)
+        decide, keys = (), (TARGET_KEY, VICTIM_MASK_KEY)
+    else:
+        target = BudgetedLearnedTarget(network, cfg.victim, fraction, base.map.episode_limit, state_key=state_key)
+        decide, keys = (BudgetDecision(cfg.victim, n_actions),), (TIMED_ACTION_KEY, TIMED_MASK_KEY)
+    exploration = EGreedyModule(Categorical(n_actions + int(fraction is not None), shape=(cfg.env.num_envs,),
+                                            device=device),
                                 eps_init=float(cfg.exploration.eps_start), eps_end=float(cfg.exploration.eps_end),
                                 annealing_num_steps=int(cfg.exploration.anneal_steps),
-                                action_key=TARGET_KEY, action_mask_key=VICTIM_MASK_KEY)
+                                action_key=keys[0], action_mask_key=keys[1])
     control = DirectControl(cfg.victim, base.n_agents)
-    collect_policy = TensorDictSequential(team_policy, target, exploration, control, *watch)
-    eval_policy = TensorDictSequential(team_policy, target, control, *watch)
+    collect_policy = TensorDictSequential(team_policy, target, exploration, *decide, control, *watch)
+    eval_policy = TensorDictSequential(team_policy, target, *decide, control, *watch)
     # in-run evaluations (which choose best.safetensors) draw from their own stream
     eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
                                      enemy_ai=enemy_ai, stream="eval"),
@@ -173,7 +246,7 @@ def train_adversary(cfg: DictConfig) -> dict:
     def save(name: str, extra: dict):
         save_adversary(out / name, network, map_name=map_name, victim=cfg.victim, obs_dim=obs_dim, n_actions=n_actions,
                        num_cells=cfg.network.num_cells, lambda_=cfg.lambda_, team=str(cfg.team),
-                       state_dim=state_dim, enemy_ai=enemy_ai,
+                       state_dim=state_dim, enemy_ai=enemy_ai, budget=fraction,
                        config=OmegaConf.to_container(cfg, resolve=True),
                        extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
                               **extra})
