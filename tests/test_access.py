@@ -161,3 +161,8 @@ def test_the_threats_grid_and_its_report_are_valid_as_shipped():
     several = grid.select("several_direct", target="owr", k="2")[0]
     assert several.spec.victims == [0, 1] and several.adversary is None  # each victim's shipped OWR
     assert {c.spec.access for c in grid.cells} == {"white_box", "queries", "transfer"}
+    learned = grid.select("timing_learned_direct")[0]
+    from torchrl_marl_attack.pretrained import adversary_budget, load_adversary, resolve_adversary_path
+
+    shipped = load_adversary(resolve_adversary_path(grid.adversaries[learned.adversary].checkpoint))
+    assert adversary_budget(shipped.metadata) == learned.spec.timing_options["fraction"]  # the budget it was trained under

@@ -60,6 +60,8 @@ ADVERSARY_CASES = [
     ({"enemy_ai": "smart"}, ValueError, "enemy_ai must be one of"),
     ({"defence": {"quarantine": True}}, ValueError, "quarantine=True needs a detector"),
     ({"defence": {"detector": "pretrained:detector_2s3z"}}, ValueError, "trained on map '2s3z', the env is '3m'"),
+    ({"timing": {"fraction": 1.5}}, ValueError, r"fraction \(the share of each battle's steps attacked\) must be in \(0, 1\], got 1.5"),
+    ({"timing": {"fraction": 0.25, "threshold": 0.3}}, ValueError, r"give \{fraction: f\}"),
 ]
 
 

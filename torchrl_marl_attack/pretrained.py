@@ -331,7 +331,9 @@ PRETRAINED_ADVERSARIES = {name: f"{name}.safetensors"
                                        # OWR for victims 0-4, trained against qmix_2s3z behind detector_2s3z
                                        # + quarantine
                                        "owr_2s3z_quarantine", "owr_2s3z_quarantine_v1", "owr_2s3z_quarantine_v2",
-                                       "owr_2s3z_quarantine_v3", "owr_2s3z_quarantine_v4")}
+                                       "owr_2s3z_quarantine_v3", "owr_2s3z_quarantine_v4",
+                                       # OW for victim 0 trained under a 25% step budget (timing="learned")
+                                       "ow_2s3z_budget25")}
 
 
 @dataclass

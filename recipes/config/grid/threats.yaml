@@ -5,7 +5,7 @@ victims: "${victims}"
 seeds: ["${seed}"]
 adversaries:
   owr: {policy: owr, shipped: owr}
-  owr_budget: {policy: owr, checkpoint: "${budget_adversary}"}   # trained under the 25% step budget (timing: learned)
+  ow_budget: {policy: ow, checkpoint: "${budget_adversary}"}   # trained under the 25% step budget (timing: learned)
 
 sections:
   clean:
@@ -129,9 +129,9 @@ sections:
         advantage: {timing: advantage, timing_options: {threshold: "${advantage_threshold}"}}
         random: {timing: random}
       fraction: {values: "${step_fractions}", set: timing_options.fraction}
-  timing_learned_direct:      # direct control by an OWR trained under the budget: "do not attack" among its actions
+  timing_learned_direct:      # direct control by an adversary trained under the budget: "do not attack" among its actions
     episodes: ${episodes}
-    spec: {threat: direct, target: owr_budget, timing: learned, timing_options: {fraction: 0.25}}
+    spec: {threat: direct, target: ow_budget, timing: learned, timing_options: {fraction: 0.25}}
   timing_djsma:               # white-box d-JSMA+OWR on at most 25% of each battle's steps
     episodes: ${episodes}
     spec: {threat: perturb, crafter: djsma, target: owr, timing_options: {fraction: 0.25},
@@ -141,7 +141,7 @@ sections:
       rule:
         gap: {timing: gap, timing_options: {threshold: "${gap_threshold}"}}
         advantage: {timing: advantage, timing_options: {threshold: "${advantage_threshold}"}}
-        learned: {timing: learned, target: owr_budget}
+        learned: {timing: learned, target: ow_budget}
         random: {timing: random}
 
 report:
@@ -207,7 +207,7 @@ report:
         - {header: every victim on target, metric: target_success_rate, format: pct}
         - {header: mean L1 (all victims), metric: mean_l1, format: num}
     - title: "A budget of attacked steps: OWR on at most a fraction of each battle's steps"
-      text: "gap: attack where the victim's Q-value gap over its legal actions is at least ${gap_threshold} (the strategically-timed rule); advantage: attack where the every-step OWR adversary values its target above the victim's own action (its \"do not attack\") by at least ${advantage_threshold} (chosen on the select stream by benchmarks/timing_threshold.py); learned: an OWR trained under the budget (its actions the victim's plus \"do not attack\", its budget in its input; ${budget_adversary}); random: with probability the fraction; all never above the fraction of a battle's steps so far."
+      text: "gap: attack where the victim's Q-value gap over its legal actions is at least ${gap_threshold} (the strategically-timed rule); advantage: attack where the every-step OWR adversary values its target above the victim's own action (its \"do not attack\") by at least ${advantage_threshold} (chosen on the select stream by benchmarks/timing_threshold.py); learned: an adversary trained under the budget (its actions the victim's plus \"do not attack\", its budget in its input; ${budget_adversary}); random: with probability the fraction; all never above the fraction of a battle's steps so far."
       rows:
         - {each: {section: timing_direct, axis: [rule, fraction]}, label: "direct control, {rule}, at most {fraction}"}
         - {label: "direct control, learned (trained under the budget), at most 0.25", cell: {section: timing_learned_direct}}
