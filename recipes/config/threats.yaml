@@ -24,6 +24,8 @@ query_thetas: [0.5, 1.0, 2.0]
 query_max_iter: 20
 spsa_directions: 32          # random +-1 directions per estimate (SPSA)
 reuse: 8                     # consecutive JSMA iterations one estimate serves
+spsa_directions_chosen: 48   # the queries_chosen section's: 5.3% at 153 queries on the select stream, the fewest queries of the settings at the lowest win rate (python benchmarks/query_directions.py)
+episodes_queries_chosen: 1000
 fd_step: 0.01                # the probe size
 query_budgets: [40, 80, 120, 200, 400]  # the curve's per-step query caps (one SPSA estimate costs directions + 1)
 episodes_budget: 200         # battles per point of the L1 / L0 / Linf budget curves

@@ -30,6 +30,12 @@ sections:
                             fd_step: "${fd_step}"}}
     axes:
       target: {values: [lw, owr]}
+  queries_chosen:             # d-JSMA+OWR with the SPSA directions chosen on the select stream (benchmarks/query_directions.py)
+    episodes: ${episodes_queries_chosen}
+    spec: {threat: perturb, crafter: djsma, target: owr, access: queries,
+           crafter_options: {thetas: "${query_thetas}", max_iter: "${query_max_iter}", on_failure: "${on_failure}"},
+           access_options: {estimator: spsa, directions: "${spsa_directions_chosen}", reuse: "${reuse}",
+                            fd_step: "${fd_step}"}}
   queries_itfgsm:
     episodes: ${episodes}
     spec: {threat: perturb, crafter: itfgsm, target: lw, access: queries,
@@ -158,6 +164,7 @@ report:
         - {each: {section: white_box, axis: target}, label: "white box: d-JSMA + {target}"}
         - {label: "white box: it-FGSM + lw", cell: {section: white_box_itfgsm}}
         - {each: {section: queries, axis: target}, label: "queries (SPSA): d-JSMA + {target}"}
+        - {label: "queries (SPSA, ${spsa_directions_chosen} directions, ${episodes_queries_chosen} battles): d-JSMA + owr", cell: {section: queries_chosen}}
         - {label: "queries (SPSA): it-FGSM + lw", cell: {section: queries_itfgsm}}
         - {label: "queries (ZOO): d-JSMA + owr", cell: {section: zoo}}
         - {each: {section: transfer, axis: target}, label: "transfer: d-JSMA + {target}"}
@@ -219,10 +226,10 @@ report:
         - {header: steps attacked, metric: attacked_step_fraction, format: pct}
         - {header: most in one battle, metric: max_battle_attacked_fraction, format: pct}
   claims:
-    - {claim: "query-only d-JSMA+OWR leaves the team at most 5%", kind: at_most, cell: {section: queries, target: owr},
+    - {claim: "query-only d-JSMA+OWR leaves the team at most 5%", kind: at_most, cell: {section: queries_chosen},
        metric: win_rate, value: 0.05}
     - {claim: "query-only d-JSMA+OWR asks at most 200 queries per attacked step on average", kind: at_most,
-       cell: {section: queries, target: owr}, metric: mean_queries, value: 200}
+       cell: {section: queries_chosen}, metric: mean_queries, value: 200}
   figures:
     - {kind: budget_curve, file: l1_budget.png, x: mean_l1, xlabel: "mean L1 per attacked step",
        series: [{label: "d-JSMA+LW, L1 cap", section: budget_l1, target: lw},
