@@ -106,6 +106,36 @@ sections:
     axes:
       target: {values: [lw, owr]}
       cap: {values: "${linf_caps}", set: crafter_options.max_linf}
+  budget_l0_jsma:             # JSMA (fixed theta) and it-FGSM under the same L0 and Linf caps
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: jsma,
+           crafter_options: {theta: "${jsma_theta}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${l0_caps}", set: crafter_options.max_l0}
+  budget_linf_jsma:
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: jsma,
+           crafter_options: {theta: "${jsma_theta}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${linf_caps}", set: crafter_options.max_linf}
+  budget_l0_itfgsm:
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: itfgsm,
+           crafter_options: {epsilon: "${itfgsm_epsilon}", step_size: "${itfgsm_step}", on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${l0_caps}", set: crafter_options.max_l0}
+  budget_linf_itfgsm:
+    episodes: ${episodes_budget}
+    spec: {threat: perturb, crafter: itfgsm,
+           crafter_options: {epsilon: "${itfgsm_epsilon}", step_size: "${itfgsm_step}", on_failure: "${on_failure}"}}
+    axes:
+      target: {values: [lw, owr]}
+      cap: {values: "${linf_caps}", set: crafter_options.max_linf}
   several_direct:             # direct control of the first k agents (0, 1: the Stalkers), each toward its own target
     episodes: ${episodes}
     spec: {threat: direct}
@@ -196,6 +226,10 @@ report:
         - {each: {section: budget_l1_itfgsm, axis: [target, cap]}, label: "it-FGSM + {target}, L1 <= {cap}"}
         - {each: {section: budget_l0, axis: [target, cap]}, label: "d-JSMA + {target}, L0 <= {cap}"}
         - {each: {section: budget_linf, axis: [target, cap]}, label: "d-JSMA + {target}, Linf <= {cap}"}
+        - {each: {section: budget_l0_jsma, axis: [target, cap]}, label: "JSMA + {target}, L0 <= {cap}"}
+        - {each: {section: budget_linf_jsma, axis: [target, cap]}, label: "JSMA + {target}, Linf <= {cap}"}
+        - {each: {section: budget_l0_itfgsm, axis: [target, cap]}, label: "it-FGSM + {target}, L0 <= {cap}"}
+        - {each: {section: budget_linf_itfgsm, axis: [target, cap]}, label: "it-FGSM + {target}, Linf <= {cap}"}
       columns:
         - {header: win rate (95% CI), metric: win_rate, format: pct_ci}
         - {header: target-action success, metric: target_success_rate, format: pct}
