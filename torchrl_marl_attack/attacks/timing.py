@@ -47,8 +47,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl_marl_attack.attacks.targets import ADVERSARY_VALUE_KEY, TARGET_KEY
 
 __all__ = ["TIMINGS", "TIMING_OPTIONS", "LEARNED_TIMINGS", "AttackTiming", "BudgetedLearnedTarget", "BudgetDecision",
-           "budget_features", "budget_action_mask", "check_timing_options", "check_learned_budget", "preference_gap", "adversary_advantage",
-           "SCHEDULED_KEY", "TIMED_ACTION_KEY", "TIMED_MASK_KEY", "BUDGET_KEY"]
+           "budget_features", "budget_action_mask", "check_timing_options", "check_learned_budget", "preference_gap",
+           "adversary_advantage", "SCHEDULED_KEY", "TIMED_ACTION_KEY", "TIMED_MASK_KEY", "BUDGET_KEY"]
 
 #: ``every``: the paper's attacker (every step); ``gap``: the strategically-timed rule; ``advantage``: the
 #: every-step adversary's values decide; ``learned``: an adversary trained under the budget decides;
@@ -77,7 +77,7 @@ def preference_gap(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def adversary_advantage(adversary_q: torch.Tensor, target: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
-    """The adversary's value of its ``target`` minus that of the victim's ``own`` action, [B] (the learned timing's signal).
+    """The adversary's value of its ``target`` minus that of the victim's ``own`` action, [B] (``advantage``'s signal).
 
     ``adversary_q`` [B, n]: a learned target's Q-values (higher: worse for the team); ``target``,
     ``own`` [B]: action indices. Zero where the victim would take the target anyway.
@@ -130,7 +130,7 @@ class AttackTiming(TensorDictModuleBase):
 
     Args:
         victim: the attacked agent.
-        timing: ``"gap"``, ``"advantage"`` or ``"random"``.
+        timing: ``"gap"``, ``"advantage"`` or ``"random"`` (``"learned"``: :class:`BudgetedLearnedTarget`).
         fraction: the most of each battle's steps that may be attacked, in (0, 1].
         threshold: ``gap``: the victim's Q-value gap from which a step is worth attacking;
             ``advantage``: the adversary's value gain (see :func:`adversary_advantage`).
