@@ -9,8 +9,7 @@ from torchrl_marl_attack.attacks.observation import ObservationAttack
 from torchrl_marl_attack.attacks.several import (JointQMixWorst, JointTargetView, SeveralVictimsAttack,
                                                  SeveralVictimsOutcome)
 from torchrl_marl_attack.attacks.targets import DirectControl
-from torchrl_marl_attack.attacks.timing import (LEARNED_TIMINGS, AttackTiming, BudgetDecision, BudgetedLearnedTarget,
-                                                check_learned_budget)
+from torchrl_marl_attack.attacks.timing import AttackTiming, BudgetDecision, BudgetedLearnedTarget, check_learned_budget
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
 from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
 from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
@@ -62,7 +61,8 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
 
     With ``spec.timing`` ``gap``, ``advantage`` or ``random``, an
     :class:`~torchrl_marl_attack.attacks.timing.AttackTiming` after the target policy decides
-    which steps are attacked (direct control and observation attacks alike). With
+    which steps are attacked (direct control and observation attacks alike); with ``learned``,
+    the budget-trained adversary itself (:class:`~torchrl_marl_attack.attacks.timing.BudgetedLearnedTarget`). With
     ``spec.victims``, every victim of the subset is attacked each step, each toward its own
     target (:mod:`~torchrl_marl_attack.attacks.several`).
 
@@ -147,7 +147,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
     if spec.threat == "direct":
         if timing is None and len(victims) == 1:
             return make_direct_control_policy(team, targets[0])
-        if spec.timing in LEARNED_TIMINGS:  # it reads the target's choice and values (one victim: AttackSpec)
+        if spec.timing == "advantage":  # it reads the target's choice and values (one victim: AttackSpec)
             return TensorDictSequential(team_policy, targets[0], timing, DirectControl(victim)).to(device)
         pairs = [m for t in targets for m in (t, DirectControl(t.victim))]
         return TensorDictSequential(*first, *pairs).to(device)
