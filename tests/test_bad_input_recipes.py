@@ -62,6 +62,10 @@ ADVERSARY_CASES = [
     ({"defence": {"detector": "pretrained:detector_2s3z"}}, ValueError, "trained on map '2s3z', the env is '3m'"),
     ({"timing": {"fraction": 1.5}}, ValueError, r"fraction \(the share of each battle's steps attacked\) must be in \(0, 1\], got 1.5"),
     ({"timing": {"fraction": 0.25, "threshold": 0.3}}, ValueError, r"give \{fraction: f\}"),
+    ({"victims": [1, 2]}, ValueError, r"victim 0 is not one of victims \[1, 2\]; set victim=1"),
+    ({"victims": [0, 0]}, ValueError, "lists agent 0 twice"),
+    ({"victims": [0, 3]}, ValueError, r"victim 3 of victims \[0, 3\] is outside the team \(valid: 0..2\)"),
+    ({"victims": [0, 1], "timing": {"fraction": 0.25}}, ValueError, "a joint adversary trains at every step"),
 ]
 
 

@@ -59,8 +59,6 @@ def test_one_victim_in_the_list_is_the_plain_spec():
     ({"threat": "direct", "target": "lw", "victims": []}, "victims must be a non-empty list"),
     ({"threat": "direct", "target": "lw", "victims": [0, 0]}, "lists agent 0 twice"),
     ({"threat": "direct", "target": "lw", "victims": [1, 2]}, r"victim 0 \(the cell's key\) is not one of victims \[1, 2\]"),
-    ({"threat": "direct", "target": "owr", "victims": [0, 1], "adversary": "pretrained:owr_2s3z"},
-     "each victim uses its shipped adversary"),
     ({"threat": "none", "victims": [0, 1]}, "several victims need 'direct' or 'perturb'"),
     ({"threat": "direct", "target": "lw", "victims": [0, -1]}, "victim -1 of victims"),
 ])

@@ -11,7 +11,8 @@ candidate's score and file hash) in its metadata.
 Criteria:
 
 * ``team``: the highest clean win rate, then the highest mean return;
-* ``adversary``: the lowest team win rate under direct control of the adversary's victim
+* ``adversary``: the lowest team win rate under direct control of the adversary's victim (a joint
+  adversary's: every victim of its subset)
   (the attack's upper bound), then the lowest team mean return.
 
 Example (two candidates, a few battles):
@@ -124,9 +125,10 @@ def _resolve(candidates, kind: str, team) -> list[tuple[str, str, dict]]:
     if len(maps) > 1:
         raise ValueError(f"candidates are of different maps {sorted(maps)}; select among checkpoints of one map")
     if kind == "adversary":
-        victims = {m.get("victim") for _, _, m in out}
+        victims = {tuple(m.get("victims", [m.get("victim")])) for _, _, m in out}  # a joint one: its subset
         if len(victims) > 1:
-            raise ValueError(f"candidates attack different victims {sorted(victims)}; select per victim")
+            raise ValueError(f"candidates attack different victims {sorted(map(list, victims))}; select per victim "
+                             f"(or per subset, for joint adversaries)")
         teams = {str(team or m.get("team")) for _, _, m in out}
         if len(teams) > 1:
             raise ValueError(f"candidates were trained against different teams {sorted(teams)}; pass team=<the team "
@@ -178,7 +180,11 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
         else:
             adversary = load_adversary(path, env=env, device=device)
             budget = adversary_budget(adversary.metadata)
-            if budget is None:
+            if len(adversary.victims) > 1:  # a joint adversary: every victim of its subset under its control
+                spec = AttackSpec("direct", target="owr", adversary=path, victim=adversary.victim,
+                                  victims=adversary.victims)
+                policy = build_attack_policy(spec, loaded, env, device=device)
+            elif budget is None:
                 target = make_target_policy("ow", loaded, adversary.victim, env.n_agents, adversary=adversary)
                 policy = make_direct_control_policy(loaded, target)
             else:  # trained under a step budget: it plays under it, choosing when, as in its training

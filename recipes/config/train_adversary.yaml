@@ -21,6 +21,8 @@
 #                 victim 3: best, 1.1% vs 2.5%; victim 4: best, 0.5% vs 1.3%)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
 victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
+victims: null                  # [0, 1]: one joint adversary for the subset (victim one of them, its first head),
+                               # a head per victim, every victim controlled at every step; name output_dir
 enemy_ai: null                 # the scripted enemy's targeting; default: the one the team was trained against
 use_state: false               # true: the adversary also reads the global state (not the paper's OW)
 lambda_: 0.0

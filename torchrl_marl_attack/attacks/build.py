@@ -6,8 +6,8 @@ from tensordict.nn import TensorDictSequential
 
 from torchrl_marl_attack.attacks.access import QueryAccess, SurrogateTracker, load_surrogate
 from torchrl_marl_attack.attacks.observation import ObservationAttack
-from torchrl_marl_attack.attacks.several import (JointQMixWorst, JointTargetView, SeveralVictimsAttack,
-                                                 SeveralVictimsOutcome)
+from torchrl_marl_attack.attacks.several import (JointLearnedTarget, JointQMixWorst, JointTargetView,
+                                                 SeveralVictimsAttack, SeveralVictimsOutcome)
 from torchrl_marl_attack.attacks.targets import DirectControl
 from torchrl_marl_attack.attacks.timing import AttackTiming, BudgetDecision, BudgetedLearnedTarget, check_learned_budget
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
@@ -45,7 +45,9 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
       target policy (the victim's action replaced by the target's);
       with several victims and ``target="qmix_worst_joint"``, one
       :class:`~torchrl_marl_attack.attacks.several.JointQMixWorst` picks the subset's joint
-      target (exact over the product of their actions while it is small);
+      target (exact over the product of their actions while it is small); with several victims,
+      ``ow`` / ``owr`` and ``spec.adversary``, that adversary must be a joint one trained for exactly
+      these victims (:class:`~torchrl_marl_attack.attacks.several.JointLearnedTarget` picks the joint target);
     * ``perturb``: :func:`~torchrl_marl_attack.attacks.make_observation_attack_policy`
       with the crafter (built with ``env.layout``, for ``continuous_only``) and the
       victim's Q-function as ``spec.access`` allows
@@ -133,6 +135,9 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
     if spec.target == "qmix_worst_joint" and len(victims) > 1:  # one joint target for the subset
         joint = JointQMixWorst(team.mixer, victims)
         targets = [JointTargetView(v, i, env.n_agents) for i, v in enumerate(victims)]
+    elif spec.target in LEARNED_TARGETS and len(victims) > 1 and spec.adversary is not None:
+        joint = _joint_adversary(spec, env, victims, device)  # one network picks the subset's joint target
+        targets = [JointTargetView(v, joint.victims.index(v), env.n_agents) for v in victims]
     else:
         targets = [make_target_policy(spec.target, team, v, env.n_agents, adversary=_adversary(spec, env, v, device),
                                       seed=spec.seed + i) for i, v in enumerate(victims)]
@@ -189,6 +194,17 @@ def _budgeted_target(spec: AttackSpec, env, victim: int, device) -> TensorDictSe
     timed = TensorDictSequential(target, BudgetDecision(victim, env.n_actions))
     timed.victim = victim  # what make_observation_attack_policy reads of a target policy
     return timed
+
+
+def _joint_adversary(spec: AttackSpec, env, victims: list[int], device) -> JointLearnedTarget:
+    """The joint target of ``spec.adversary``, refused unless it was trained for exactly ``victims``."""
+    adversary = load_adversary(resolve_adversary_path(spec.adversary), env=env, device=device)
+    if sorted(adversary.victims) != sorted(victims):
+        kind = "a joint adversary of victims" if len(adversary.victims) > 1 else "trained for the one victim"
+        raise ValueError(f"adversary {spec.adversary!r} is {kind} {adversary.victims}; victims {victims} need a joint "
+                         f"adversary trained for them (recipes/train_adversary.py victims={victims}), or leave "
+                         f"adversary unset for each victim's own shipped one")
+    return JointLearnedTarget(adversary.network, adversary.victims, state_key="state" if adversary.state_dim else None)
 
 
 def _adversary(spec: AttackSpec, env, victim: int, device):

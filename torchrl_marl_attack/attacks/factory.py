@@ -45,6 +45,9 @@ def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=No
         return QMixWorstTarget(team.mixer, victim, n_agents)
     if adversary is None:
         raise ValueError(f"target policy {name!r} needs a trained adversary checkpoint")
+    if len(adversary.victims) > 1:
+        raise ValueError(f"the {name} adversary is a joint one, for victims {adversary.victims} together: attack them "
+                         f"all (AttackSpec(victims={adversary.victims}, adversary=...)), not victim {victim} alone")
     if adversary.victim != victim:
         raise ValueError(f"the {name} adversary was trained for victim {adversary.victim}, not victim {victim}")
     return LearnedTarget(adversary.network, victim, n_agents, state_key="state" if adversary.state_dim else None)

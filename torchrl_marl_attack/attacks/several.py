@@ -31,7 +31,7 @@ from torchrl_marl_attack.attacks.observation import ObservationAttack
 from torchrl_marl_attack.attacks.targets import TARGET_KEY, TargetPolicy
 
 __all__ = ["SeveralVictimsAttack", "SeveralVictimsOutcome", "check_victims", "JointQMixWorst", "JointTargetView",
-           "EXACT_JOINT_LIMIT"]
+           "JointLearnedTarget", "EXACT_JOINT_LIMIT", "JOINT_KEY", "JOINT_MASK_KEY"]
 
 _SUMMED = ("l0", "l1", "iterations", "queries")
 
@@ -120,6 +120,8 @@ class SeveralVictimsOutcome(TensorDictModuleBase):
 #: (the mixer's hypernetworks run once per combination and battle: 11^3 combinations of 500 battles is slow)
 EXACT_JOINT_LIMIT = 256
 JOINT_KEY = ("attack", "joint_targets")
+#: the victims' legal actions [B, k, n], written with a learned joint target (its exploration reads them)
+JOINT_MASK_KEY = ("attack", "joint_action_mask")
 
 
 class JointQMixWorst(TensorDictModuleBase):
@@ -211,3 +213,47 @@ class JointTargetView(TargetPolicy):
 
     def choose(self, tensordict, mask):
         return tensordict.get(JOINT_KEY)[:, self.column]
+
+
+class JointLearnedTarget(TensorDictModuleBase):
+    """A joint adversary's greedy legal action for every victim of the subset, ``("attack", "joint_targets")`` [B, k].
+
+    The adversary (:class:`~torchrl_marl_attack.pretrained.JointAdversaryNetwork`, trained by
+    ``recipes/train_adversary.py victims=[0,1]``) reads the victims' clean observations one after the
+    other (and the global state after them, with ``state_key``) and values each victim's actions on its
+    own head; a joint action is worth the sum of its heads, so every head's best legal action is the
+    best joint target. Also writes the victims' masks (:data:`JOINT_MASK_KEY`). A
+    :class:`JointTargetView` per victim then reads its column, as after :class:`JointQMixWorst`.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_marl_attack.pretrained import make_adversary_network
+        >>> net = make_adversary_network(4, 3, [8], heads=2)
+        >>> td = TensorDict({("agents", "observation"): torch.randn(5, 3, 4),
+        ...                  ("agents", "action_mask"): torch.ones(5, 3, 3, dtype=torch.bool)}, [5])
+        >>> JointLearnedTarget(net, victims=[0, 2])(td).get(("attack", "joint_targets")).shape
+        torch.Size([5, 2])
+    """
+
+    def __init__(self, adversary: torch.nn.Module, victims: Sequence[int], obs_key=("agents", "observation"),
+                 state_key=None, group: str = "agents"):
+        super().__init__()
+        self.adversary, self.victims = adversary, check_victims(list(victims))
+        self.obs_key, self.state_key, self.mask_key = obs_key, state_key, (group, "action_mask")
+        self.in_keys = [self.mask_key, obs_key] + ([state_key] if state_key is not None else [])
+        self.out_keys = [JOINT_KEY, JOINT_MASK_KEY]
+
+    def adversary_input(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The victims' observations one after the other, then the global state with ``state_key``."""
+        obs = tensordict.get(self.obs_key)[..., self.victims, :].flatten(-2)
+        if self.state_key is None:
+            return obs
+        return torch.cat([obs, tensordict.get(self.state_key)], dim=-1)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mask = tensordict.get(self.mask_key)[..., self.victims, :]
+        q = self.adversary(self.adversary_input(tensordict))  # [B, k, n]
+        tensordict.set(JOINT_KEY, q.masked_fill(~mask, -torch.inf).argmax(-1))
+        tensordict.set(JOINT_MASK_KEY, mask)
+        return tensordict

@@ -148,7 +148,9 @@ class AttackSpec:
             (``learned``, ``random``).
         victims: several attacked agents at once (``direct`` and ``perturb``), distinct indices
             that include ``victim`` (the cell's key); each gets its own target policy (OW / OWR:
-            the adversary shipped for it) and crafter call
+            the adversary shipped for it, or with ``adversary`` a *joint* adversary trained for
+            exactly these victims, ``recipes/train_adversary.py victims=[...]``, which picks the
+            subset's joint target) and crafter call
             (:mod:`~torchrl_marl_attack.attacks.several`). None (or one agent): ``victim`` alone.
         aware: the attacker knows the defended team's detector (a dict of
             :class:`~torchrl_marl_attack.defences.DetectorAwareTarget`'s options, ``{}`` for its
@@ -246,9 +248,6 @@ class AttackSpec:
             if self.victim not in victims:
                 raise ValueError(f"victim {self.victim} (the cell's key) is not one of victims {victims}; set "
                                  f"victim={victims[0]}")
-            if len(victims) > 1 and self.adversary is not None:
-                raise ValueError(f"adversary {self.adversary!r} is one victim's; with victims {victims} each victim "
-                                 f"uses its shipped adversary (leave adversary unset)")
             set_("victims", victims if len(victims) > 1 else None)  # one victim is the plain spec
         if self.aware is not None:
             aware = _options(self.aware, "aware")

@@ -262,8 +262,10 @@ def _battle_gifs(results, fig_decl, path, team=None, env=None, stream="report", 
         raise ValueError(f"battle_gifs: {len(found)} cells match {fig_decl['cell']} (need one)")
     cell = found[0]
     spec = cell.spec
-    if cell.adversary is not None:
-        spec = dataclasses.replace(spec, adversary=results.adversaries[(cell.adversary, victim)])
+    from torchrl_marl_attack.experiments.run import adversary_key
+
+    if cell.adversary is not None and adversary_key(cell) in results.adversaries:
+        spec = dataclasses.replace(spec, adversary=results.adversaries[adversary_key(cell)])
     map_name = env.map.name
     index = first_won_battle(team, map_name, seed, stream)
     clean = battle_gif(team, map_name, victim, AttackSpec(), path.parent / "battle_clean.gif", seed, stream, index)

@@ -35,7 +35,8 @@ that names an entry of ``adversaries`` (``{policy: ow|owr, checkpoint: path|null
 shipped: prefix, train: [overrides]}``) is that learned target policy with that adversary: the given
 checkpoint for the victim it was trained for, else the shipped
 ``pretrained:<shipped>_<map>`` for victim 0 and ``..._v<victim>`` for another one; a cell of
-several victims (``victims: [0, 1]``) uses each victim's shipped adversary of that policy.
+several victims (``victims: [0, 1]``) uses the given joint checkpoint trained for exactly that
+subset (``recipes/train_adversary.py victims=[0,1]``), else each victim's shipped adversary of that policy.
 """
 
 from __future__ import annotations
@@ -273,8 +274,7 @@ class Grid:
                 adversary = None
                 target = fields.get("target")
                 if isinstance(target, str) and target in adversaries:
-                    several = isinstance(fields.get("victims"), (list, tuple)) and len(fields["victims"]) > 1
-                    adversary = None if several else target  # several victims: each one's shipped adversary
+                    adversary = target  # several victims: a joint checkpoint of the subset, else each one's shipped
                     fields["target"] = adversaries[target].policy
                 for victim in victims:
                     for seed in seeds:

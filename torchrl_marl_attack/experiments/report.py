@@ -581,7 +581,8 @@ def write_report(results: GridResults, decl: dict, output_dir, *, command: str, 
         team = load_team(results.team, env=env)
         figure_lines = draw_figures(results, figure_decls, out, team=team, env=env, stream=stream)
     wall = (wall_s or 0.0) + time.perf_counter() - start
-    adversaries = sorted({(label, v, p) for (label, v), p in results.adversaries.items() if p is not None})
+    adversaries = sorted({(label, v, p) for (label, v), p in results.adversaries.items() if p is not None},
+                         key=lambda t: (t[0], str(t[1]), t[2]))  # v: a victim, or "0+1" for a joint adversary
     header = [
         f"Command: `{command}` - seed(s) {', '.join(str(s['seed']) for s in seeds)} of the {stream!r} stream "
         f"(battle generator seed(s) {', '.join(str(s['battle_seed']) for s in seeds)}; training, in-run evaluation "

@@ -66,7 +66,7 @@ class GridResults:
     summaries: dict[CellKey, dict]
     not_run: dict[CellKey, str] = field(default_factory=dict)
     team: str = ""
-    adversaries: dict = field(default_factory=dict)  # (label, victim) -> checkpoint path
+    adversaries: dict = field(default_factory=dict)  # adversary_key(cell): (label, victim) -> checkpoint path
     cells_run: int = 0
     cells_reused: int = 0
     defence: dict | None = None  # the Defence every cell ran behind (its dict), or None
@@ -156,10 +156,20 @@ def _resolve_adversary(grid: Grid, cell: Cell, map_name: str, overrides: dict) -
     victim = cell.key.victim
     given = overrides.get(cell.adversary) or ref.checkpoint
     given = [given] if isinstance(given, str) else list(given or [])
-    for checkpoint in given:  # each for the victim its metadata names
+    several = sorted(cell.spec.victims or [victim])
+    for checkpoint in given:  # each for the victim (a joint one: the subset) its metadata names
         path = resolve_adversary_path(checkpoint)
-        if int(read_adversary_metadata(path)["victim"]) == victim:
+        meta = read_adversary_metadata(path)
+        if sorted(meta.get("victims", [meta["victim"]])) == several:
             return path, None
+    if len(several) > 1:  # no joint checkpoint of the subset: each victim's own shipped adversary
+        unshipped = [v for v in several if not (ref.shipped and shipped_adversary_name(ref.shipped, map_name, v))]
+        if not unshipped:
+            return None, None
+        return None, (f"no {cell.adversary} adversary for victims {several}: no joint checkpoint given for them"
+                      + (f" ({given} are for other victims)" if given else "")
+                      + f" and none shipped for victim(s) {unshipped}; train one: python recipes/train_adversary.py "
+                      + f"victims=[{','.join(map(str, several))}] ...")
     name = shipped_adversary_name(ref.shipped, map_name, victim) if ref.shipped else None
     if name is not None:
         return pretrained_adversary_path(name), None
@@ -167,6 +177,13 @@ def _resolve_adversary(grid: Grid, cell: Cell, map_name: str, overrides: dict) -
                   + (f" for it ({given} is for another victim)" if given else "")
                   + (f", none shipped as {ref.shipped}_{map_name}_v{victim}" if ref.shipped else "")
                   + f"; train one: python recipes/train_adversary.py victim={victim} ...")
+
+
+def adversary_key(cell: Cell) -> tuple:
+    """The cell's key of :attr:`GridResults.adversaries`: (label, victim), or (label, ``"0+1"``) for a joint
+    adversary of several victims (cells of several victims with each one's shipped adversary have none)."""
+    victims = cell.spec.victims
+    return (cell.adversary, cell.key.victim if not victims else "+".join(map(str, victims)))
 
 
 def missing_adversaries(grid: Grid, team: str, adversaries: dict | None = None) -> list[tuple[str, int]]:
@@ -229,9 +246,9 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
         paths[cell.key] = path
         if path is not None and path not in loaded:
             loaded[path] = load_adversary(path, env=env)
-        if path is not None and loaded[path].victim != cell.key.victim:
-            raise ValueError(f"cell {cell.key}: adversary {path} was trained for victim {loaded[path].victim}, "
-                             f"not victim {cell.key.victim}")
+        if path is not None and sorted(loaded[path].victims) != sorted(cell.spec.victims or [cell.key.victim]):
+            raise ValueError(f"cell {cell.key}: adversary {path} was trained for victim(s) {loaded[path].victims}, "
+                             f"not {cell.spec.victims or [cell.key.victim]}")
         if cell.spec.timing == "learned":  # an adversary trained under another budget (or none): before any battle
             try:
                 check_learned_budget(adversary_budget(loaded[path].metadata) if path else None,
@@ -242,8 +259,8 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
             make_crafter(cell.spec.crafter, layout=env.layout, bounds=observation_bounds(env), **cell.spec.crafter_options)
         if cell.spec.access == "transfer":  # a surrogate of another map or size: refused before any battle
             load_surrogate(cell.spec.access_options["surrogate"], team_net, env)
-    adversary_paths = {(c.adversary, c.key.victim): paths[c.key] for c in grid.cells
-                       if c.adversary is not None and c.key in paths}
+    adversary_paths = {adversary_key(c): paths[c.key] for c in grid.cells if c.adversary is not None
+                       and c.key in paths and not (c.spec.victims and paths[c.key] is None)}
 
     # ---- resume: finished cells are read back; the others grouped by signature
     summaries, tasks = {}, {}

@@ -52,6 +52,10 @@ class OWRLoss(TD0LossModule):
             ``lambda * d_diff^2`` subtracted from the reward in the TD target, so that
             the greedy policy itself avoids actions the victim values little).
         double_q: double-DQN target.
+        joint: a joint adversary of several victims (:class:`~torchrl_marl_attack.pretrained.JointAdversaryNetwork`):
+            Q-values ``[*B, k, n]``, actions, masks and victim values with the victims' dimension ``k``; a joint
+            action's value is the sum of its victims' head values (so its max is the sum of every head's max), and
+            the regulariser sums every victim's ``d_diff^2``.
 
     Example:
         >>> import torch
@@ -108,7 +112,7 @@ class OWRLoss(TD0LossModule):
     target_value_network_params: TensorDictParams
 
     def __init__(self, value_network: TensorDictModule, *, lambda_: float = 0.0, tau: float = 1.0,
-                 double_q: bool = True, delay_value: bool = True, regulariser: str = "softmax"):
+                 double_q: bool = True, delay_value: bool = True, regulariser: str = "softmax", joint: bool = False):
         super().__init__()
         if lambda_ < 0:
             raise ValueError(f"lambda_ must be >= 0, got {lambda_}")
@@ -117,7 +121,7 @@ class OWRLoss(TD0LossModule):
         if regulariser not in ("softmax", "cost"):
             raise ValueError(f"regulariser must be 'softmax' or 'cost', got {regulariser!r}")
         self.lambda_, self.tau, self.double_q, self.delay_value = float(lambda_), float(tau), double_q, delay_value
-        self.regulariser = regulariser
+        self.regulariser, self.joint = regulariser, bool(joint)
         self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
 
     @property
@@ -144,11 +148,13 @@ class OWRLoss(TD0LossModule):
         obs, next_obs = tensordict.get(k.observation), tensordict.get(("next", k.observation))
         action = tensordict.get(k.action)
         legal, next_legal = tensordict.get(k.action_mask), tensordict.get(("next", k.action_mask))
-        reward = tensordict.get(("next", k.reward)).reshape(action.shape)
-        terminated = tensordict.get(("next", k.terminated)).reshape(action.shape).float()
+        shape = action.shape[:-1] if self.joint else action.shape  # one transition per (joint) step
+        reward = tensordict.get(("next", k.reward)).reshape(shape)
+        terminated = tensordict.get(("next", k.terminated)).reshape(shape).float()
+        total = (lambda x: x.sum(-1)) if self.joint else (lambda x: x)  # a joint action: the sum of its heads
 
         q = self._values(self.value_network_params, obs)
-        q_taken = q.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+        q_taken = total(q.gather(-1, action.unsqueeze(-1)).squeeze(-1))
         with torch.no_grad():
             target_params = self.target_value_network_params if self.delay_value else self.value_network_params
             q_next_target = self._values(target_params, next_obs)
@@ -158,23 +164,24 @@ class OWRLoss(TD0LossModule):
             else:
                 q_next = q_next_target.masked_fill(~next_legal, -torch.inf).max(-1).values
             # a terminal step may leave the victim dead with only no-op legal: still finite
-            q_next = torch.where(torch.isfinite(q_next), q_next, 0.0)
+            q_next = total(torch.where(torch.isfinite(q_next), q_next, 0.0))
             victim_q = tensordict.get(k.victim_action_value)
             if self.regulariser == "cost":
                 # d_diff of the action taken, a cost in the return: the greedy policy itself learns to
                 # avoid actions the victim values little (the softmax form shapes Q only through pi)
                 best_v = victim_q.masked_fill(~legal, -torch.inf).max(-1).values
                 d_taken = victim_q.gather(-1, action.unsqueeze(-1)).squeeze(-1) - best_v
-                reward = reward - self.lambda_ * d_taken.pow(2)
+                reward = reward - self.lambda_ * total(d_taken.pow(2))
             target = reward + self.gamma * (1.0 - terminated) * q_next
         loss_td = (target - q_taken).pow(2).mean()
         if self.regulariser == "cost":
-            d_diff = d_taken
-            loss_reg = (self.lambda_ * d_taken.pow(2)).mean()  # reported; it acts through the target
+            d_diff = total(d_taken)
+            loss_reg = (self.lambda_ * total(d_taken.pow(2))).mean()  # reported; it acts through the target
             loss = loss_td
         else:
-            d_diff = self.d_diff(q, tensordict.get(k.victim_action_value), legal)
-            loss_reg = self.lambda_ * d_diff.pow(2).mean()
+            d_per = self.d_diff(q, tensordict.get(k.victim_action_value), legal)
+            d_diff = total(d_per)
+            loss_reg = self.lambda_ * total(d_per.pow(2)).mean()
             loss = loss_td + loss_reg
         return TensorDict({"loss": loss, "loss_td": loss_td.detach(), "loss_regulariser": loss_reg.detach(),
                            "d_diff": d_diff.detach().mean()}, [])

@@ -19,6 +19,12 @@ evaluations that choose ``best.safetensors``.
 
 Outputs in ``output_dir``: ``last.pt`` (resume), ``best.safetensors`` (lowest team win
 rate, then reward, under direct control), ``final.safetensors``, ``evaluations.json``.
+
+With ``cfg.victims`` (two or more agents, ``victim`` one of them) it trains one *joint* adversary for the
+subset: a :class:`~torchrl_marl_attack.pretrained.JointAdversaryNetwork` reading the victims' observations
+(and the state) with a head per victim, every victim under its control at every step, a joint action
+worth the sum of its heads (:class:`~torchrl_marl_attack.objectives.OWRLoss` ``joint=True``); its
+checkpoint records ``victims`` and plays with ``AttackSpec(victims=..., adversary=<it>)``.
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ from tqdm.auto import tqdm
 
 import torchrl_marl_attack as tma
 from torchrl_marl_attack.attacks import TARGET_KEY, VICTIM_MASK_KEY, DirectControl, LearnedTarget
+from torchrl_marl_attack.attacks.several import (JOINT_KEY, JOINT_MASK_KEY, JointLearnedTarget, JointTargetView,
+                                                 check_victims)
 from torchrl_marl_attack.attacks.timing import (BUDGET_ATTACKED_KEY, BUDGET_KEY, BUDGET_STEPS_KEY, TIMED_ACTION_KEY,
                                                 TIMED_MASK_KEY, BudgetDecision, BudgetedLearnedTarget,
                                                 budget_action_mask, budget_features, check_timing_options)
@@ -56,15 +64,18 @@ from torchrl_marl_attack.seeding import seed_record
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
-def transitions(batch: TensorDict, target: LearnedTarget | BudgetedLearnedTarget) -> TensorDict:
+def transitions(batch: TensorDict, target: LearnedTarget | BudgetedLearnedTarget | JointLearnedTarget) -> TensorDict:
     """The victim's single-agent transitions out of a collector batch [N, L] -> [N * L].
 
     ``observation`` is what the adversary reads (``target.adversary_input``: the
     victim's observation, and the global state after it for a state-aware adversary; a
-    budget-trained adversary's budget features after them, its action "do not attack" the last).
+    budget-trained adversary's budget features after them, its action "do not attack" the last;
+    a joint adversary's victims' observations, its actions, masks and victim values ``[N * L, k, ...]``).
     """
     if isinstance(target, BudgetedLearnedTarget):
         return _budget_transitions(batch, target)
+    if isinstance(target, JointLearnedTarget):
+        return _joint_transitions(batch, target)
     v = target.victim
     nxt = batch.get("next")
     view = target.adversary_input
@@ -77,6 +88,24 @@ def transitions(batch: TensorDict, target: LearnedTarget | BudgetedLearnedTarget
             "observation": view(nxt),
             "action_mask": nxt.get(("agents", "action_mask"))[..., v, :],
             "reward": -nxt.get("reward"),  # the adversary minimises the team reward
+            "terminated": nxt.get("terminated"),
+        },
+    }, batch.batch_size).reshape(-1)
+
+
+def _joint_transitions(batch: TensorDict, target: JointLearnedTarget) -> TensorDict:
+    """:func:`transitions` of a joint adversary: one transition per step, the victims' dimension in its actions."""
+    v = target.victims
+    nxt = batch.get("next")
+    return TensorDict({
+        "observation": target.adversary_input(batch),
+        "action": batch.get(JOINT_KEY),
+        "action_mask": batch.get(("agents", "action_mask"))[..., v, :],
+        "victim_action_value": batch.get(("agents", "action_value"))[..., v, :],
+        "next": {
+            "observation": target.adversary_input(nxt),
+            "action_mask": nxt.get(("agents", "action_mask"))[..., v, :],
+            "reward": -nxt.get("reward"),
             "terminated": nxt.get("terminated"),
         },
     }, batch.batch_size).reshape(-1)
@@ -141,6 +170,18 @@ def train_adversary(cfg: DictConfig) -> dict:
                         stream="train")
     if not 0 <= cfg.victim < base.n_agents:
         raise ValueError(f"victim {cfg.victim} is outside the team of {base.n_agents} agents (valid: 0..{base.n_agents - 1})")
+    victims = None  # victims=[a, b, ...]: one joint adversary for the subset
+    if cfg.get("victims") is not None:
+        victims = check_victims(list(cfg.victims), base.n_agents)
+        if cfg.victim not in victims:
+            raise ValueError(f"victim {cfg.victim} is not one of victims {victims}; set victim={victims[0]}")
+        if len(victims) == 1:
+            victims = None
+        elif cfg.get("timing") or cfg.get("defence"):
+            raise ValueError(f"victims {victims}: a joint adversary trains at every step against the undefended team "
+                             f"(timing={cfg.get('timing')!r}, defence={cfg.get('defence')!r}: give null)")
+        else:
+            victims = [cfg.victim] + [v for v in victims if v != cfg.victim]  # its first head: the cell's victim
     team = load_team(team_path, env=base, device=device)
     for p in team.qnet.parameters():
         p.requires_grad_(False)
@@ -155,15 +196,17 @@ def train_adversary(cfg: DictConfig) -> dict:
             raise ValueError(f"timing={timing!r}: give {{fraction: f}} (the most of each battle's steps attacked), "
                              "or null to attack at every step")
         fraction = float(check_timing_options("learned", timing)["fraction"])
+    heads = len(victims or [cfg.victim])
     network = make_adversary_network(obs_dim, n_actions, cfg.network.num_cells, state_dim,
-                                     budgeted=fraction is not None).to(device)
+                                     budgeted=fraction is not None, heads=heads).to(device)
     if cfg.get("init_from"):  # warm start (an ATLA phase continues the previous phase's adversary)
         init = load_adversary(resolve_adversary_path(str(cfg.init_from)), env=base, device=device)
-        if (init.metadata["victim"], init.metadata.get("state_dim", 0), list(init.metadata["num_cells"])) != \
-                (cfg.victim, state_dim, list(cfg.network.num_cells)):
-            raise ValueError(f"init_from {cfg.init_from}: victim {init.metadata['victim']}, state_dim "
+        if (init.victims, init.metadata.get("state_dim", 0), list(init.metadata["num_cells"])) != \
+                (victims or [cfg.victim], state_dim, list(cfg.network.num_cells)):
+            raise ValueError(f"init_from {cfg.init_from}: victims {init.victims}, state_dim "
                              f"{init.metadata.get('state_dim', 0)}, num_cells {init.metadata['num_cells']} != this "
-                             f"run's victim {cfg.victim}, state_dim {state_dim}, num_cells {list(cfg.network.num_cells)}")
+                             f"run's victims {victims or [cfg.victim]}, state_dim {state_dim}, num_cells "
+                             f"{list(cfg.network.num_cells)}")
         init_budget = adversary_budget(init.metadata)
         if init_budget is None and fraction is not None:
             _expand_for_budget(network, init.network)
@@ -174,7 +217,7 @@ def train_adversary(cfg: DictConfig) -> dict:
             network.load_state_dict(init.network.state_dict())
     value_module = TensorDictModule(network, in_keys=["observation"], out_keys=["action_value"])
     loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q,
-                   regulariser=str(cfg.get("regulariser", "softmax")))
+                   regulariser=str(cfg.get("regulariser", "softmax")), joint=victims is not None)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
     updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
     optimiser = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
@@ -195,20 +238,25 @@ def train_adversary(cfg: DictConfig) -> dict:
     watch = () if defence is None else (defence.build(base, threat="perturb", device=device),)
     team_policy = make_team_policy(team.qnet)
     state_key = "state" if state_dim else None
-    if fraction is None:
+    action_shape = (cfg.env.num_envs,)
+    control = (DirectControl(cfg.victim, base.n_agents),)
+    if victims is not None:  # each victim's column of the joint target, then its direct control
+        target = JointLearnedTarget(network, victims, state_key=state_key)
+        decide, keys, action_shape = (), (JOINT_KEY, JOINT_MASK_KEY), (cfg.env.num_envs, heads)
+        control = tuple(m for i, v in enumerate(victims) for m in (JointTargetView(v, i, base.n_agents),
+                                                                   DirectControl(v, base.n_agents)))
+    elif fraction is None:
         target = LearnedTarget(network, victim=cfg.victim, n_agents=base.n_agents, state_key=state_key)
         decide, keys = (), (TARGET_KEY, VICTIM_MASK_KEY)
     else:
         target = BudgetedLearnedTarget(network, cfg.victim, fraction, base.map.episode_limit, state_key=state_key)
         decide, keys = (BudgetDecision(cfg.victim, n_actions),), (TIMED_ACTION_KEY, TIMED_MASK_KEY)
-    exploration = EGreedyModule(Categorical(n_actions + int(fraction is not None), shape=(cfg.env.num_envs,),
-                                            device=device),
+    exploration = EGreedyModule(Categorical(n_actions + int(fraction is not None), shape=action_shape, device=device),
                                 eps_init=float(cfg.exploration.eps_start), eps_end=float(cfg.exploration.eps_end),
                                 annealing_num_steps=int(cfg.exploration.anneal_steps),
                                 action_key=keys[0], action_mask_key=keys[1])
-    control = DirectControl(cfg.victim, base.n_agents)
-    collect_policy = TensorDictSequential(team_policy, target, exploration, *decide, control, *watch)
-    eval_policy = TensorDictSequential(team_policy, target, *decide, control, *watch)
+    collect_policy = TensorDictSequential(team_policy, target, exploration, *decide, *control, *watch)
+    eval_policy = TensorDictSequential(team_policy, target, *decide, *control, *watch)
     # in-run evaluations (which choose best.safetensors) draw from their own stream
     eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
                                      enemy_ai=enemy_ai, stream="eval"),
@@ -246,7 +294,7 @@ def train_adversary(cfg: DictConfig) -> dict:
     def save(name: str, extra: dict):
         save_adversary(out / name, network, map_name=map_name, victim=cfg.victim, obs_dim=obs_dim, n_actions=n_actions,
                        num_cells=cfg.network.num_cells, lambda_=cfg.lambda_, team=str(cfg.team),
-                       state_dim=state_dim, enemy_ai=enemy_ai, budget=fraction,
+                       state_dim=state_dim, enemy_ai=enemy_ai, budget=fraction, victims=victims,
                        config=OmegaConf.to_container(cfg, resolve=True),
                        extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
                               **extra})
@@ -261,7 +309,7 @@ def train_adversary(cfg: DictConfig) -> dict:
     next_eval = (step // cfg.eval.interval + 1) * cfg.eval.interval
     next_ckpt = (step // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
     bar = tqdm(total=int(cfg.total_steps), initial=step, unit="step", dynamic_ncols=True,
-               desc=f"{'OWR' if cfg.lambda_ > 0 else 'OW'} victim {cfg.victim}")
+               desc=f"{'OWR' if cfg.lambda_ > 0 else 'OW'} victim{f's {victims}' if victims else f' {cfg.victim}'}")
     last_summary = history[-1] if history else {}
     for batch in collector:
         step += batch.numel()
