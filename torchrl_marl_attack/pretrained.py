@@ -341,7 +341,9 @@ PRETRAINED_ADVERSARIES = {name: f"{name}.safetensors"
                                        "owr_2s3z_quarantine", "owr_2s3z_quarantine_v1", "owr_2s3z_quarantine_v2",
                                        "owr_2s3z_quarantine_v3", "owr_2s3z_quarantine_v4",
                                        # OW for victim 0 trained under a 25% step budget (timing="learned")
-                                       "ow_2s3z_budget25")}
+                                       "ow_2s3z_budget25",
+                                       # OWR for both Stalkers at once: one network, a head per victim [0, 1]
+                                       "owr_2s3z_joint")}
 
 
 @dataclass

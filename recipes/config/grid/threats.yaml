@@ -6,6 +6,7 @@ seeds: ["${seed}"]
 adversaries:
   owr: {policy: owr, shipped: owr}
   ow_budget: {policy: ow, checkpoint: "${budget_adversary}"}   # trained under the 25% step budget (timing: learned)
+  owr_joint: {policy: owr, checkpoint: "${joint_adversary}"}   # one network for both Stalkers (victims [0, 1])
 
 sections:
   clean:
@@ -156,6 +157,14 @@ sections:
                              on_failure: "${on_failure}"}}
     axes:
       target: {values: [lw, owr, qmix_worst_joint]}
+  several_joint:              # both Stalkers, the joint adversary (one network, a head per victim) picking both targets
+    episodes: ${episodes}
+    spec: {threat: direct, target: owr_joint, victims: [0, 1]}
+  several_joint_djsma:
+    episodes: ${episodes_joint_djsma}
+    spec: {threat: perturb, crafter: djsma, target: owr_joint, victims: [0, 1],
+           crafter_options: {thetas: "${djsma_thetas}", max_iter: "${max_iter}", compile: "${compile}",
+                             on_failure: "${on_failure}"}}
   timing_direct:              # direct control by OWR on at most a fraction of each battle's steps
     episodes: ${episodes}
     spec: {threat: direct, target: owr}
@@ -237,10 +246,12 @@ report:
         - {header: mean L0, metric: mean_l0, format: num1}
         - {header: mean Linf, metric: mean_linf, format: num}
     - title: "Several victims: the first k agents attacked every step, each toward its own target"
-      text: "Agents 0 and 1 are the Stalkers; OWR: each victim's own shipped adversary (trained alone, not jointly). d-JSMA rows: ${episodes_curve} battles, both Stalkers; L1 summed over the victims."
+      text: "Agents 0 and 1 are the Stalkers; OWR: each victim's own shipped adversary (trained alone, not jointly); OWR joint: one adversary trained for both (${joint_adversary}: a head per victim, a joint action worth the sum of its heads). d-JSMA rows: ${episodes_curve} battles (OWR joint: ${episodes_joint_djsma}), both Stalkers; L1 summed over the victims."
       rows:
         - {each: {section: several_direct, axis: [target, k]}, label: "direct {target}, k = {k}"}
+        - {cell: {section: several_joint}, label: "direct owr joint, k = 2"}
         - {each: {section: several_djsma, axis: target}, label: "d-JSMA + {target}, k = 2"}
+        - {cell: {section: several_joint_djsma}, label: "d-JSMA + owr joint, k = 2"}
       columns:
         - {header: win rate (95% CI), metric: win_rate, format: pct_ci}
         - {header: reward, metric: mean_return, format: num}
