@@ -47,7 +47,8 @@ __all__ = ["SELECTION_KINDS", "CandidateScore", "Selection", "score_candidates",
 #: what can be selected, and the criterion each is ranked by (lower key is better)
 SELECTION_KINDS = {
     "team": "highest clean win rate (where the task has a win), then highest mean return",
-    "adversary": "lowest team win rate under direct control of the victim, then lowest team mean return",
+    "adversary": "lowest team win rate under direct control of the victim (a joint adversary: of its victims), "
+                 "then lowest team mean return",
 }
 SELECT_STREAM = "select"
 

@@ -19,6 +19,12 @@
 #                 then recipes/select_checkpoint.py kind=adversary between best and final on the select stream
 #                 (1000 battles each; victim 1: best, 1.3% team win vs 4.1%; victim 2: final, 1.7% vs 2.6%;
 #                 victim 3: best, 1.1% vs 2.5%; victim 4: best, 0.5% vs 1.3%)
+#   owr_2s3z_joint (both Stalkers, one network with a head per victim):
+#                 python recipes/train_adversary.py victims=[0,1] use_state=true total_steps=2000000 regulariser=cost
+#                   lambda_=0.02 optim.lr_end=0.00005 eval.episodes=512 network.num_cells=[256,256] threads=1
+#                   output_dir=outputs/train_adversary/owr_2s3z_joint01   (31 min on one core)
+#                 then recipes/select_checkpoint.py kind=adversary between best and final (1000 select battles:
+#                 final, 0.0% team win and mean return 6.81, against best 0.0% and 6.90)
 team: pretrained:qmix_2s3z     # or a path to a team .safetensors
 victim: 0                      # agent index (2s3z: 0 and 1 are the Stalkers)
 victims: null                  # [0, 1]: one joint adversary for the subset (victim one of them, its first head),

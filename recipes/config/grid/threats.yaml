@@ -158,7 +158,7 @@ sections:
     axes:
       target: {values: [lw, owr, qmix_worst_joint]}
   several_joint:              # both Stalkers, the joint adversary (one network, a head per victim) picking both targets
-    episodes: ${episodes}
+    episodes: ${episodes_joint}
     spec: {threat: direct, target: owr_joint, victims: [0, 1]}
   several_joint_djsma:
     episodes: ${episodes_joint_djsma}
