@@ -118,7 +118,7 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     if args.steps < 1 or args.repeat < 1 or args.threads < 1:
         p.error(f"--steps, --repeat and --threads must be >= 1 (got {args.steps}, {args.repeat}, {args.threads})")
-    workdir = args.workdir or tempfile.mkdtemp(prefix="versus_release_")
+    workdir = os.path.abspath(args.workdir or tempfile.mkdtemp(prefix="versus_release_"))  # the runs cd into their trees
     os.makedirs(workdir, exist_ok=True)
     trees = {"release": extract(args.rev, workdir), "checkout": ROOT}
     order = ["release", "checkout"] if args.order == "release-first" else ["checkout", "release"]
