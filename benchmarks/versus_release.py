@@ -11,8 +11,11 @@ torch, torchrl, tensordict and vmas).
 Tasks::
 
     # the paper grid (recipes/paper.py, its own defaults: every cell of Tables 1-2, the sweeps)
-    python benchmarks/versus_release.py --task paper                   # about 30 min on a 2-core CPU
-    python benchmarks/versus_release.py --task paper --config-name paper_quick   # a few minutes
+    python benchmarks/versus_release.py --task paper --checkout-set 'victims_all=[0]'   # 0.2's cells; an hour here
+    python benchmarks/versus_release.py --task paper --config-name paper_quick --checkout-set 'victims_all=[0]'
+
+(``victims_all=[0]``: today's paper grid adds a per-victim table, victims 1-4 beyond 0.2's cells; its
+victim-0 cells are Table 1's and 2's, run once.)
     # team training: recipes/train_team.py for --steps env steps (collection, updates, evaluations)
     python benchmarks/versus_release.py --task train --steps 100000
 
@@ -52,12 +55,13 @@ def extract(rev: str, into: str) -> str:
     return folder
 
 
-def command(task: str, args, out: str) -> list[str]:
+def command(task: str, args, out: str, label: str) -> list[str]:
+    extra = [*args.set, *(args.checkout_set if label.startswith("checkout") else [])]
     if task == "paper":
         cmd = ["recipes/paper.py"] + (["--config-name", args.config_name] if args.config_name else [])
-        return cmd + [f"output_dir={out}", f"threads={args.threads}", *args.set]
+        return cmd + [f"output_dir={out}", f"threads={args.threads}", *extra]
     return ["recipes/train_team.py", f"total_steps={args.steps}", f"output_dir={out}", f"threads={args.threads}",
-            "resume=false", *args.set]
+            "resume=false", *extra]
 
 
 def run(tree: str, label: str, task: str, args, workdir: str) -> dict:
@@ -69,10 +73,10 @@ def run(tree: str, label: str, task: str, args, workdir: str) -> dict:
     if not os.path.realpath(probe).startswith(os.path.realpath(tree)):
         raise SystemExit(f"{label}: imported {probe}, not the package of {tree}")
     log = os.path.join(workdir, f"{label}.log")
-    print(f"[{label}] {' '.join(command(task, args, out))} (in {tree}, log {log})", flush=True)
+    print(f"[{label}] {' '.join(command(task, args, out, label))} (in {tree}, log {log})", flush=True)
     start = time.perf_counter()
     with open(log, "w") as f:
-        proc = subprocess.run([sys.executable, *command(task, args, out)], cwd=tree, env=env, stdout=f,
+        proc = subprocess.run([sys.executable, *command(task, args, out, label)], cwd=tree, env=env, stdout=f,
                               stderr=subprocess.STDOUT)
     wall = time.perf_counter() - start
     if proc.returncode:
@@ -89,18 +93,35 @@ def run(tree: str, label: str, task: str, args, workdir: str) -> dict:
 
 
 def kinds(out: str) -> dict:
-    """Seconds per kind of cell of a paper run: ``t1/<threat>``, ``t2/<crafter>``, ``sweep/<crafter>``, ..."""
-    totals: dict = collections.defaultdict(float)
-    cells = os.path.join(out, "cells")
-    for top in sorted(os.listdir(cells)) if os.path.isdir(cells) else []:
-        for cell in sorted(os.listdir(os.path.join(cells, top))):
-            path = os.path.join(cells, top, cell, "results.json")
-            if not os.path.exists(path):
+    """Seconds and cells per kind of cell of a paper run (``<threat>/<crafter>``), summed from every cell's
+    ``results.json`` under ``out/cells`` (0.2 and today lay the folders out differently; both record these)."""
+    totals: dict = collections.defaultdict(lambda: [0.0, 0])
+    seen = set()  # a computation written to several cells' folders (one signature) counts once
+    for folder, _, files in sorted(os.walk(os.path.join(out, "cells"))):
+        if "results.json" in files:
+            text = open(os.path.join(folder, "results.json")).read()
+            if text in seen:
                 continue
-            r = json.load(open(path))
-            what = r.get("crafter") or r.get("attack") or cell
-            totals[f"{top}/{what}"] += float(r.get("wall_s", 0.0))
-    return dict(totals)
+            seen.add(text)
+            r = json.loads(text)
+            kind = f"{r.get('attack') or 'none'}/{r.get('crafter') or '-'}"
+            totals[kind][0] += float(r.get("wall_s", 0.0))
+            totals[kind][1] += 1
+    return {k: {"wall_s": v[0], "cells": v[1]} for k, v in sorted(totals.items())}
+
+
+def print_kinds(results: dict) -> None:
+    """The per-kind table: cells and battle seconds (mean over rounds) of each tree, and their ratio."""
+    names = sorted({k for v in results.values() for x in v for k in x["kinds"]})
+    print(f"  {'kind of cell':<20} {'release cells':>13} {'release s':>10} {'checkout cells':>14} {'checkout s':>11} "
+          f"{'ratio':>6}")
+    for n in names:
+        row = []
+        for k in ("release", "checkout"):
+            got = [x["kinds"].get(n, {"wall_s": 0.0, "cells": 0}) for x in results[k]]
+            row += [got[0]["cells"], sum(g["wall_s"] for g in got) / len(got)]
+        ratio = f"{row[3] / row[1]:.2f}" if row[1] else "-"
+        print(f"  {n:<20} {row[0]:>13} {row[1]:>10.1f} {row[2]:>14} {row[3]:>11.1f} {ratio:>6}")
 
 
 def main(argv=None) -> dict:
@@ -111,6 +132,9 @@ def main(argv=None) -> dict:
     p.add_argument("--steps", type=int, default=100_000, help="train: env steps")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--set", nargs="*", default=[], help="more Hydra overrides, given to both trees")
+    p.add_argument("--checkout-set", nargs="*", default=[],
+                   help="overrides for this checkout only, e.g. victims_all=[0]: the paper grid of 0.2's cells "
+                        "(today's per-victim table adds victims 1-4; victim 0's cells are Table 1 and 2's)")
     p.add_argument("--order", choices=["release-first", "checkout-first"], default="release-first")
     p.add_argument("--repeat", type=int, default=1, help="rounds, alternating the order")
     p.add_argument("--workdir", default=None, help="where the trees, outputs and logs go (default: a temp folder)")
@@ -143,11 +167,7 @@ def main(argv=None) -> dict:
         print(f"  env-steps/s: release {summary['env_steps_per_s']['release']:.0f}, checkout "
               f"{summary['env_steps_per_s']['checkout']:.0f}, speed-up {summary['speedup']:.2f}x")
     else:
-        names = sorted({k for v in results.values() for x in v for k in x["kinds"]})
-        print(f"  {'kind of cell':<28} {'release s':>10} {'checkout s':>11}")
-        for n in names:
-            row = [sum(x["kinds"].get(n, 0.0) for x in results[k]) / len(results[k]) for k in ("release", "checkout")]
-            print(f"  {n:<28} {row[0]:>10.1f} {row[1]:>11.1f}")
+        print_kinds(results)
     return summary
 
 

@@ -24,7 +24,7 @@ query_thetas: [0.5, 1.0, 2.0]
 query_max_iter: 20
 spsa_directions: 32          # random +-1 directions per estimate (SPSA)
 reuse: 8                     # consecutive JSMA iterations one estimate serves
-spsa_directions_chosen: 48   # the queries_chosen section's: 5.3% at 153 queries on the select stream, the fewest queries of the settings at the lowest win rate (python benchmarks/query_directions.py)
+spsa_directions_chosen: 64   # the queries_chosen section's: the lowest win rate of 48/56/64 directions (reuse 8) on 1000 select battles, 5.4 / 6.6 / 4.8% at 154 / 174 / 192 queries (python benchmarks/query_directions.py --settings 48/8 56/8 64/8 --battles 1000; within each other's intervals)
 episodes_queries_chosen: 1000
 fd_step: 0.01                # the probe size
 query_budgets: [40, 80, 120, 200, 400]  # the curve's per-step query caps (one SPSA estimate costs directions + 1)
