@@ -159,7 +159,13 @@ def test_the_threats_grid_and_its_report_are_valid_as_shipped():
     grid = Grid.from_dict(OmegaConf.to_container(cfg.grid, resolve=True), n_agents=5)
     check_report(grid, grid.report)
     several = grid.select("several_direct", target="owr", k="2")[0]
-    assert several.spec.victims == [0, 1] and several.adversary is None  # each victim's shipped OWR
+    # no checkpoint given for the subset: each victim's shipped OWR
+    assert several.spec.victims == [0, 1] and grid.adversaries[several.adversary].checkpoint is None
+    joint = grid.select("several_joint")[0]
+    from torchrl_marl_attack.pretrained import read_adversary_metadata, resolve_adversary_path
+
+    assert read_adversary_metadata(resolve_adversary_path(grid.adversaries[joint.adversary].checkpoint))["victims"] \
+        == joint.spec.victims == [0, 1]  # the shipped joint adversary is for exactly that subset
     assert {c.spec.access for c in grid.cells} == {"white_box", "queries", "transfer"}
     learned = grid.select("timing_learned_direct")[0]
     from torchrl_marl_attack.pretrained import adversary_budget, load_adversary, resolve_adversary_path
