@@ -40,7 +40,7 @@ step_fractions: [0.1, 0.25, 0.5]  # the most of each battle's steps attacked
 joint_adversary: pretrained:owr_2s3z_joint  # OWR for both Stalkers at once, one network (victims [0, 1]; command in README)
 episodes_joint: 1000         # direct control by the joint adversary (cheap: no crafter)
 episodes_joint_djsma: 500    # d-JSMA on two victims costs two crafter calls per step
-budget_adversary: pretrained:ow_2s3z_budget25  # OW (warm-started from OWR) trained under the 25% budget (timing: learned; command in README)
+budget_adversary: pretrained:ow_2s3z_budget25  # OW trained from scratch under the 25% budget (timing: learned; command in README)
 itfgsm_epsilon: 0.5
 itfgsm_step: 0.05
 device: cpu
