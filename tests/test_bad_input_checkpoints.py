@@ -104,6 +104,9 @@ ADVERSARY_CASES = [
     (("num_cells", [32]), r"0.weight is \[16, 42\], metadata implies \[32, 42\]"),
     (("obs_dim", 2.5), r"obs_dim=2.5 must be an integer"),
     (("state_dim", -1), r"state_dim=-1 must be an integer in \[0"),
+    (("victims", [0, 0]), r"victims=\[0, 0\] must list two or more distinct agent indices"),
+    (("victims", [1, 0]), r"victims=\[1, 0\] must list .* the first victim=0"),
+    (("victims", [0, 1]), r"weights do not match the network its metadata describes"),  # a one-victim network's weights, a joint adversary's metadata
 ]
 
 

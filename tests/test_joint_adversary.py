@@ -4,7 +4,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import ValueEstimators
@@ -12,7 +11,7 @@ from torchrl.objectives import ValueEstimators
 import torchrl_marl_attack as tma
 from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
 from torchrl_marl_attack.attacks.several import JointLearnedTarget
-from torchrl_marl_attack.experiments import Grid, run_grid
+from torchrl_marl_attack.experiments import Grid, compose_config, run_grid
 from torchrl_marl_attack.modules import team_env
 from torchrl_marl_attack.objectives import OWRLoss
 from torchrl_marl_attack.pretrained import (load_adversary, load_team, make_adversary_network, resolve_team_path,
@@ -106,13 +105,10 @@ def trained(tmp_path_factory):
     from torchrl_marl_attack.training import train_adversary
 
     out = tmp_path_factory.mktemp("joint")
-    cfg = OmegaConf.load(ROOT / "recipes" / "config" / "train_adversary.yaml")
-    cfg.pop("hydra")
-    cfg.merge_with(OmegaConf.from_dotlist([
+    train_adversary(compose_config(ROOT / "recipes" / "config", "train_adversary", [
         "total_steps=640", "eval.interval=640", "eval.episodes=8", "buffer.warmup=320", "env.num_envs=16",
         "threads=1", "use_state=true", "network.num_cells=[32]", "regulariser=cost", "lambda_=0.02",
         "victims=[1,0]", "victim=1", f"output_dir={out}"]))
-    train_adversary(cfg)
     return out / "final.safetensors"
 
 

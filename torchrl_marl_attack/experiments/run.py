@@ -156,20 +156,20 @@ def _resolve_adversary(grid: Grid, cell: Cell, map_name: str, overrides: dict) -
     victim = cell.key.victim
     given = overrides.get(cell.adversary) or ref.checkpoint
     given = [given] if isinstance(given, str) else list(given or [])
-    several = sorted(cell.spec.victims or [victim])
+    subset = sorted(cell.spec.victims or [victim])
     for checkpoint in given:  # each for the victim (a joint one: the subset) its metadata names
         path = resolve_adversary_path(checkpoint)
         meta = read_adversary_metadata(path)
-        if sorted(meta.get("victims", [meta["victim"]])) == several:
+        if sorted(meta.get("victims", [meta["victim"]])) == subset:
             return path, None
-    if len(several) > 1:  # no joint checkpoint of the subset: each victim's own shipped adversary
-        unshipped = [v for v in several if not (ref.shipped and shipped_adversary_name(ref.shipped, map_name, v))]
+    if len(subset) > 1:  # no joint checkpoint of the subset: each victim's own shipped adversary
+        unshipped = [v for v in subset if not (ref.shipped and shipped_adversary_name(ref.shipped, map_name, v))]
         if not unshipped:
             return None, None
-        return None, (f"no {cell.adversary} adversary for victims {several}: no joint checkpoint given for them"
+        return None, (f"no {cell.adversary} adversary for victims {subset}: no joint checkpoint given for them"
                       + (f" ({given} are for other victims)" if given else "")
                       + f" and none shipped for victim(s) {unshipped}; train one: python recipes/train_adversary.py "
-                      + f"victims=[{','.join(map(str, several))}] ...")
+                      + f"victims=[{','.join(map(str, subset))}] ...")
     name = shipped_adversary_name(ref.shipped, map_name, victim) if ref.shipped else None
     if name is not None:
         return pretrained_adversary_path(name), None
