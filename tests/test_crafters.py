@@ -402,7 +402,8 @@ def _stack(refs, key):
     return torch.stack([getattr(r, key) for r in refs], 1)  # [N, thetas, ...]
 
 
-def test_djsma_restarts_from_the_clean_input_and_keeps_the_first_success():
+@pytest.mark.parametrize("wave", [1, 2, None])  # one theta at a time, two at once, as many as fit (here all)
+def test_djsma_restarts_from_the_clean_input_and_keeps_the_first_success(wave):
     q, x, target, refs, max_iter = _djsma_problem()
     won, xs, its = _stack(refs, "success"), _stack(refs, "x"), _stack(refs, "iterations")
     any_win = won.any(1)
@@ -414,14 +415,15 @@ def test_djsma_restarts_from_the_clean_input_and_keeps_the_first_success():
     assert (late & (its[:, 0] > 0)).sum() >= 10  # failed a lower theta after some steps, then succeeded
     assert (~any_win).sum() >= 5  # no theta succeeds
     assert (won[:, 0] & won[:, 1:].any(1)).sum() >= 10  # several thetas succeed
-    r = DynamicJSMA(thetas=THETAS, max_iter=max_iter)(x, target, q)
+    r = DynamicJSMA(thetas=THETAS, max_iter=max_iter, wave=wave)(x, target, q)
     assert torch.equal(r.success, any_win)
     torch.testing.assert_close(r.x, xs[rows, first], atol=1e-12, rtol=0)  # each from the clean input
     assert torch.equal(r.iterations, (its * tried).sum(1))  # summed over the thetas tried
-    assert torch.equal(DynamicJSMA(thetas=THETAS, max_iter=max_iter, keep="first")(x, target, q).x, r.x)
+    assert torch.equal(DynamicJSMA(thetas=THETAS, max_iter=max_iter, keep="first", wave=wave)(x, target, q).x, r.x)
 
 
-def test_djsma_cheapest_keeps_the_success_of_smallest_l1_ties_to_the_lower_theta():
+@pytest.mark.parametrize("wave", [1, 2, None])
+def test_djsma_cheapest_keeps_the_success_of_smallest_l1_ties_to_the_lower_theta(wave):
     q, x, target, refs, max_iter = _djsma_problem()
     won, xs, its, l1 = _stack(refs, "success"), _stack(refs, "x"), _stack(refs, "iterations"), _stack(refs, "l1")
     cost = l1.masked_fill(~won, torch.inf)
@@ -436,10 +438,28 @@ def test_djsma_cheapest_keeps_the_success_of_smallest_l1_ties_to_the_lower_theta
     tied_x = [(xs[b, (cost[b] == best[b]).nonzero().flatten()] != xs[b, cheapest[b]]).any() for b in tied.nonzero().flatten()]
     assert sum(tied_x) >= 3  # ties whose attempts differ: keeping the later one would show
     assert (any_win & (cost[:, -1] > best[:, 0]) & won[:, -1]).sum() >= 10  # the last success is not the cheapest
-    r = DynamicJSMA(thetas=THETAS, max_iter=max_iter, keep="cheapest")(x, target, q)
+    r = DynamicJSMA(thetas=THETAS, max_iter=max_iter, keep="cheapest", wave=wave)(x, target, q)
     assert torch.equal(r.success, any_win)
     torch.testing.assert_close(r.x, xs[rows, cheapest], atol=1e-12, rtol=0)
     torch.testing.assert_close(r.l1[any_win], best[any_win, 0], atol=1e-12, rtol=0)
     assert torch.equal(r.iterations, its.sum(1))  # every theta tried
     first_r = DynamicJSMA(thetas=THETAS, max_iter=max_iter)(x, target, q)
     assert (r.l1 <= first_r.l1 + 1e-12).all() and (r.l1 < first_r.l1).any()
+
+
+@pytest.mark.parametrize("keep", DynamicJSMA.KEEP)
+def test_djsma_thetas_at_once_give_the_outcome_of_one_after_the_other_under_budgets_and_masks(keep):
+    """``wave`` only batches the attempts: with an L1 / L0 budget (the L1 check reads each row's own theta)
+    and legal-action masks, every wave size gives the one-at-a-time outcome exactly."""
+    net, x, target, mask = _setup(3, n=64)
+    legal = _legal(3, target)
+    q = lambda z, index: net(z)  # noqa: E731
+    thetas = (0.1, 0.3, 0.6, 1.0)
+    results = [DynamicJSMA(thetas=thetas, max_iter=8, keep=keep, wave=w, feature_mask=mask, max_l1=2.5, max_l0=6)
+               (x, target, q, legal) for w in (1, 3, 4, None)]
+    assert 0 < int(results[0].success.sum()) < x.shape[0]  # both outcomes occur
+    for r in results[1:]:
+        for key in ("x", "success", "iterations", "l1", "l0"):
+            assert torch.equal(getattr(r, key), getattr(results[0], key)), key
+    with pytest.raises(ValueError, match="wave .* got 0"):
+        DynamicJSMA(thetas=thetas, wave=0)

@@ -505,11 +505,19 @@ class JSMA(Crafter):
             exclusive = ~changed & (left == 1)  # one left: not two new features
         return up, down, exclusive
 
-    def attempt(self, x0: torch.Tensor, target: torch.Tensor, q_fn: QFunction, theta: float,
-                action_mask: torch.Tensor | None = None):
-        """One JSMA run from ``x0`` with step ``theta`` (see the class docstring)."""
+    def attempt(self, x0: torch.Tensor, target: torch.Tensor, q_fn: QFunction, theta: float | torch.Tensor,
+                action_mask: torch.Tensor | None = None, sample: torch.Tensor | None = None):
+        """One JSMA run from ``x0`` with step ``theta`` (see the class docstring).
+
+        ``theta`` may be one step per row [N]. With ``sample`` [N] (the input each row attacks), the rows of
+        one input are attempts with different steps, run together: once a row reaches the target, the rows of
+        the same input with a larger ``theta`` stop (cancelled: not a success, their ``x`` unfinished), since
+        :class:`DynamicJSMA` keeps the lowest theta that succeeds.
+        """
         N, D = x0.shape
         x = x0.clone()
+        theta = torch.as_tensor(theta, dtype=x0.dtype, device=x0.device).expand(N)
+        n_samples = int(sample.max()) + 1 if sample is not None and N else 0
         iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
         success = torch.zeros(N, dtype=torch.bool, device=x0.device)
         active = torch.arange(N, device=x0.device)
@@ -530,20 +538,26 @@ class JSMA(Crafter):
             q, grads = jacobian(q_fn, xa, active, torch.stack([onehot, others], dim=1))  # [M, n], [M, 2, D]
             won = legal_argmax(q, legal) == ta
             success[active] = won
+            th = theta[active]
             keep = ~won & (iterations[active] < self.max_iter)
             if self.max_l1 is not None:  # a step adds up to 2 theta to the L1 norm
-                keep &= (xa - x0a).abs().sum(-1) + 2 * theta <= self.max_l1 + 1e-5
+                keep &= (xa - x0a).abs().sum(-1) + 2 * th <= self.max_l1 + 1e-5
+            if sample is not None and won.any():  # a larger theta of an input that succeeded: no longer needed
+                s_active = sample[active]
+                lowest = torch.full((n_samples,), torch.inf, dtype=th.dtype, device=th.device)
+                lowest.scatter_reduce_(0, s_active[won], th[won], "amin")
+                keep &= th < lowest[s_active]
             if not keep.any():
                 break
-            active, xa, x0a, ta, grads = active[keep], xa[keep], x0a[keep], ta[keep], grads[keep]
+            active, xa, x0a, ta, grads, th = active[keep], xa[keep], x0a[keep], ta[keep], grads[keep], th[keep]
             alpha, beta = grads[:, 0], grads[:, 1]
             up, down, exclusive = self._movable(xa, x0a)
             score, i, j, direction = best_pair(alpha, beta, up, down, exclusive, compile=self.compile)
             movable = score > 0
             rows = torch.arange(active.numel(), device=x0.device)
             step = torch.zeros_like(xa)
-            step[rows, i] = direction * theta
-            step[rows, j] = direction * theta
+            step[rows, i] = direction * th
+            step[rows, j] = direction * th
             x_new = self._project(xa + step * movable[:, None], x0a)
             x[active] = x_new
             iterations[active] += movable.long()
@@ -575,6 +589,9 @@ class DynamicJSMA(JSMA):
         max_iter: iteration limit per attempt.
         keep: ``"first"`` or ``"cheapest"`` (see above; ``"cheapest"`` runs every
             theta on every sample, up to ``len(thetas)`` times the work).
+        wave: how many thetas are attempted at once, as one batch (the outcome is the same as one
+            after the other; ``keep="first"`` stops an input's larger thetas once one succeeds);
+            None: as many as keep the batch within :attr:`AUTO_WAVE_ROWS` rows.
 
     Example:
         >>> import torch
@@ -592,7 +609,7 @@ class DynamicJSMA(JSMA):
     KEEP = ("first", "cheapest")
 
     def __init__(self, thetas: Sequence[float] = (0.1, 0.3, 0.5, 0.7, 0.9), max_iter: int = 20,
-                 keep: str = "first", **kwargs):
+                 keep: str = "first", wave: int | None = None, **kwargs):
         thetas = [float(t) for t in thetas]
         if not thetas:
             raise ValueError("thetas must hold at least one step size, e.g. thetas=[0.1, 0.5, 0.9]")
@@ -602,27 +619,60 @@ class DynamicJSMA(JSMA):
             raise ValueError(f"thetas must increase, got {thetas}")
         if keep not in self.KEEP:
             raise ValueError(f"keep must be one of {list(self.KEEP)}, got {keep!r}")
+        if wave is not None and (isinstance(wave, bool) or not isinstance(wave, int) or wave < 1):
+            raise ValueError(f"wave (thetas attempted at once) must be None (chosen by the batch size) or an integer >= 1, got {wave!r}")
         super().__init__(theta=thetas[0], max_iter=max_iter, **kwargs)
         self.thetas = thetas
         self.keep = keep
+        self.wave = wave
+
+    #: ``wave=None``: as many thetas at once as keep a batch within this many rows (measured on a CPU:
+    #: all 8 at once 2-10x faster below a few hundred inputs, where per-iteration overhead dominates; at
+    #: 4096 inputs one at a time is 1.1-1.4x faster, the work, not the iterations, dominating)
+    AUTO_WAVE_ROWS = 2048
+
+    def _attempts(self, x0, target, q_fn, thetas, action_mask=None, cancel: bool = False):
+        """The attempts of ``thetas`` from the clean input, as one batch of ``len(thetas) * N`` rows:
+        ``(x [T, N, D], won [T, N], iterations [T, N])``. With ``cancel``, an input's attempts with a larger
+        theta than one that succeeded stop (``keep="first"`` never uses them)."""
+        N, T = x0.shape[0], len(thetas)
+        sample = torch.arange(N, device=x0.device).repeat(T)  # theta-major: row t * N + s
+        theta = torch.tensor(thetas, dtype=x0.dtype, device=x0.device).repeat_interleave(N)
+        xa, won, it = self.attempt(x0.repeat(T, 1), target.repeat(T), reindex(q_fn, sample), theta,
+                                   None if action_mask is None else action_mask.repeat(T, 1),
+                                   sample=sample if cancel else None)
+        return xa.view(T, N, -1), won.view(T, N), it.view(T, N)
+
+    def _waves(self, n: int) -> list[list[float]]:
+        """``thetas`` cut into the groups attempted at once, for ``n`` inputs."""
+        wave = max(1, self.AUTO_WAVE_ROWS // max(n, 1)) if self.wave is None else self.wave
+        return [self.thetas[k:k + wave] for k in range(0, len(self.thetas), wave)]
 
     def forward(self, x, target, q_fn, action_mask=None):
+        # The attempts are independent (each from the clean input), so ``wave`` of them run as one batch: the
+        # same outcome as one after the other, with several times fewer (larger) iterations, which is what
+        # costs at the grid's batch sizes (a d-JSMA cell measured 4x faster with all 8 thetas at once).
         if self.keep == "cheapest":
             return self._cheapest(x, target, q_fn, action_mask)
         x0 = x.detach()
+        N = x0.shape[0]
         x_adv = x0.clone()
-        success = torch.zeros(x0.shape[0], dtype=torch.bool, device=x0.device)
-        iterations = torch.zeros(x0.shape[0], dtype=torch.long, device=x0.device)
-        todo = torch.arange(x0.shape[0], device=x0.device)
-        for theta in self.thetas:
+        success = torch.zeros(N, dtype=torch.bool, device=x0.device)
+        iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
+        todo = torch.arange(N, device=x0.device)
+        for thetas in self._waves(N):
             if todo.numel() == 0:
                 break
-            xa, won, it = self.attempt(x0[todo], target[todo], reindex(q_fn, todo), theta,
-                                       None if action_mask is None else action_mask[todo])
-            x_adv[todo] = xa
-            success[todo] = won
-            iterations[todo] += it
-            todo = todo[~won]
+            xa, won, it = self._attempts(x0[todo], target[todo], reindex(q_fn, todo), thetas,
+                                         None if action_mask is None else action_mask[todo], cancel=True)
+            T, rows = len(thetas), torch.arange(todo.numel(), device=x0.device)
+            reached = won.any(0)
+            first = torch.where(reached, won.to(torch.uint8).argmax(0), T - 1)  # argmax: the first maximum
+            went_through = torch.arange(T, device=x0.device)[:, None] <= first[None]
+            x_adv[todo] = xa[first, rows]
+            success[todo] = reached
+            iterations[todo] += (it * went_through).sum(0)
+            todo = todo[~reached]
         return self._result(x_adv, x0, success, iterations)
 
     def _cheapest(self, x, target, q_fn, action_mask=None):
@@ -633,18 +683,19 @@ class DynamicJSMA(JSMA):
         best_l1 = torch.full((N,), torch.inf, dtype=x0.dtype, device=x0.device)
         iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
         todo = torch.arange(N, device=x0.device)
-        for theta in self.thetas:
+        for thetas in self._waves(N):
             if todo.numel() == 0:
                 break
-            xa, won, it = self.attempt(x0[todo], target[todo], reindex(q_fn, todo), theta,
-                                       None if action_mask is None else action_mask[todo])
-            iterations[todo] += it
-            l1 = (xa - x0[todo]).abs().sum(-1)
-            better = won & (l1 < best_l1[todo])  # strictly: a tie keeps the lower theta
-            take = better | ~success[todo]  # no success yet: the latest attempt
-            x_adv[todo[take]] = xa[take]
-            best_l1[todo[better]] = l1[better]
-            success[todo] |= won
+            xs, wons, its = self._attempts(x0[todo], target[todo], reindex(q_fn, todo), thetas,
+                                           None if action_mask is None else action_mask[todo])
+            for xa, won, it in zip(xs, wons, its):  # in theta order, as one attempt after the other
+                iterations[todo] += it
+                l1 = (xa - x0[todo]).abs().sum(-1)
+                better = won & (l1 < best_l1[todo])  # strictly: a tie keeps the lower theta
+                take = better | ~success[todo]  # no success yet: the latest attempt
+                x_adv[todo[take]] = xa[take]
+                best_l1[todo[better]] = l1[better]
+                success[todo] |= won
             # the clean input already wins (L1 0): no other theta can be cheaper
             todo = todo[best_l1[todo] > 0]
         return self._result(x_adv, x0, success, iterations)
