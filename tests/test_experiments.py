@@ -194,6 +194,33 @@ def test_ray_launcher_writes_the_same_cells_as_local(tmp_path):
             (tmp_path / "local" / "cells" / key.path / "cell.json").read_text()
 
 
+def test_worker_processes_write_the_same_cells_as_one_process(tmp_path):
+    team, advs = tiny_checkpoints(tmp_path)
+    cfg = _paper_cfg(team, advs, "victims_all=[0]", "targets=[lw]", "sweep_targets=[lw]")
+    grid = _grid(cfg)
+    local = run_grid(grid, cfg.team, tmp_path / "local", threads=1, progress=False)
+    pool = run_grid(grid, cfg.team, tmp_path / "pool", threads=1, progress=False, workers=2)
+    assert pool.summaries.keys() == local.summaries.keys() and pool.cells_run == local.cells_run > 1
+    assert _timeless(pool.summaries) == _timeless(local.summaries)  # bit for bit, wall time aside
+    for key in local.summaries:
+        assert (tmp_path / "pool" / "cells" / key.path / "cell.json").read_text() == \
+            (tmp_path / "local" / "cells" / key.path / "cell.json").read_text()
+    again = run_grid(grid, cfg.team, tmp_path / "pool", threads=1, progress=False, workers=2)  # resumed: nothing runs
+    assert again.cells_run == 0 and again.cells_reused == len(local.summaries)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"workers": 0}, r"workers must be an integer >= 1, got 0"),
+    ({"workers": 2, "launcher": "ray"}, r"workers=2 is for launcher='local'"),
+])
+def test_run_grid_refuses_bad_workers_before_any_battle(tmp_path, kwargs, message):
+    team, advs = tiny_checkpoints(tmp_path)
+    cfg = _paper_cfg(team, advs, "victims_all=[0]", "targets=[lw]", "sweep_targets=[lw]")
+    with pytest.raises(ValueError, match=message):
+        run_grid(_grid(cfg), cfg.team, tmp_path / "out", threads=1, progress=False, **kwargs)
+    assert not (tmp_path / "out").exists()
+
+
 def test_compare_runs_puts_the_cells_of_several_grids_side_by_side_and_says_what_one_lacks(tmp_path):
     import json
 

@@ -27,6 +27,7 @@ itfgsm_step: 0.05
 device: cpu
 threads: 1
 launcher: local
+workers: 1                   # launcher local: cells run in this many processes at once (threads each)
 ray_address: null
 figures: true
 sections: null

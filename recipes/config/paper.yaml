@@ -20,6 +20,7 @@ seed: 0
 device: cpu
 threads: 2
 launcher: local              # local (cells in this process) | ray (a Ray task per cell; pip install -e ".[ray]")
+workers: 1                   # launcher local: cells run in this many processes at once (threads each)
 ray_address: null            # ray: null starts or joins a local Ray; auto or ray://host:10001 reaches a cluster
 figures: true
 sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)

@@ -19,6 +19,7 @@ l1_caps: [1.0, 2.0, 4.0, null]   # null: no cap
 device: cpu
 threads: 2
 launcher: local              # local | ray
+workers: 1                   # launcher local: cells run in this many processes at once (threads each)
 ray_address: null
 figures: true
 sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)

@@ -46,6 +46,7 @@ itfgsm_step: 0.05
 device: cpu
 threads: 2
 launcher: local              # local | ray
+workers: 1                   # launcher local: cells run in this many processes at once (threads each)
 ray_address: null
 figures: true
 sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)

@@ -196,7 +196,7 @@ def missing_adversaries(grid: Grid, team: str, adversaries: dict | None = None) 
 
 def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 2, stream: str = "report",
              launcher: str = "local", ray_address: str | None = None, adversaries: dict | None = None,
-             defence=None, progress: bool = True) -> GridResults:
+             defence=None, progress: bool = True, workers: int = 1) -> GridResults:
     """Runs every cell of ``grid`` not finished yet in ``output_dir``; returns all summaries.
 
     Args:
@@ -204,6 +204,9 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
         device, threads, stream: of every cell (``threads``: torch's CPU threads, in each Ray task too).
         launcher: ``"local"`` (in this process) or ``"ray"`` (a Ray task per cell; ``ray_address`` reaches a
             cluster, None starts or joins a local Ray). Both run the same function on the same data.
+        workers: with ``launcher="local"``, cells run in this many processes at once (1: in this process).
+            On a CPU, two one-thread processes measured faster than one two-thread process (the crafters'
+            many small ops hardly use a second thread); no cell's battles or numbers change.
         adversaries: label -> checkpoint (or a list of them, each for the victim it was trained for),
             overriding the grid's ``checkpoint`` of that label.
         defence: a :class:`~torchrl_marl_attack.defences.Defence` (or its dict) that the team runs in every
@@ -218,6 +221,10 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
             raise ImportError("launcher='ray' needs Ray: pip install -e '.[ray]'") from None
     stream = check_stream(stream)
     threads = positive_int(threads, "threads")
+    workers = positive_int(workers, "workers")
+    if workers > 1 and launcher != "local":
+        raise ValueError(f"workers={workers} is for launcher='local' (processes on this machine); launcher "
+                         f"{launcher!r} schedules its own (Ray: one task per cell, {threads} CPU(s) each)")
     defence = Defence.from_dict(defence)
     overrides = {k: v for k, v in (adversaries or {}).items() if v}
     unknown = [k for k in overrides if k not in grid.adversaries]
@@ -285,9 +292,15 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
     todo = list(tasks.values())
     if progress:
         print(f"grid: {len(grid.cells)} cells, {reused} finished earlier, {len(todo)} to run"
-              + (f", {len(not_run)} not run (the report says why)" if not_run else "") + f"; launcher {launcher}", flush=True)
-    run = _run_ray if launcher == "ray" else _run_local
-    for task, summary in run(todo, progress, ray_address):
+              + (f", {len(not_run)} not run (the report says why)" if not_run else "") + f"; launcher {launcher}"
+              + (f", {workers} processes" if workers > 1 else ""), flush=True)
+    if launcher == "ray":
+        runs = _run_ray(todo, progress, ray_address)
+    elif workers > 1 and len(todo) > 1:
+        runs = _run_processes(todo, progress, workers)
+    else:
+        runs = _run_local(todo, progress)
+    for task, summary in runs:
         for key in task["keys"]:
             summaries[key] = summary
     ordered = {c.key: summaries[c.key] for c in grid.cells if c.key in summaries}
@@ -304,19 +317,59 @@ def _line(k: int, n: int, task: dict, summary: dict, start: float, left_s: float
             f"{summary['mean_return']:.2f}; elapsed {(time.perf_counter() - start) / 60:.1f} min{left}")
 
 
-def _run_local(tasks: list[dict], progress: bool, _address=None):
+def _time_left(per_battle: dict, tasks: list[dict], parallel: int = 1) -> float:
+    """Seconds the ``tasks`` still need, from the seconds per battle of each kind of cell so far."""
+    known = {kd: sum(v) / len(v) for kd, v in per_battle.items()}
+    guess = max(known.values(), default=0.0)  # a kind not seen yet: as slow as the slowest so far
+    return sum(t["episodes"] * known.get(t["kind"], guess) for t in tasks) / parallel
+
+
+def _run_local(tasks: list[dict], progress: bool):
     """The tasks one after the other, with the time left (seconds per battle by kind of cell so far)."""
     start, per_battle = time.perf_counter(), {}
     for k, task in enumerate(tasks, 1):
         t0 = time.perf_counter()
         summary = run_cell_task(task)
         per_battle.setdefault(task["kind"], []).append((time.perf_counter() - t0) / task["episodes"])
-        known = {kd: sum(v) / len(v) for kd, v in per_battle.items()}
-        guess = max(known.values(), default=0.0)  # a kind not seen yet: as slow as the slowest so far
-        left = sum(t["episodes"] * known.get(t["kind"], guess) for t in tasks[k:])
         if progress:
-            print(_line(k, len(tasks), task, summary, start, left), flush=True)
+            print(_line(k, len(tasks), task, summary, start, _time_left(per_battle, tasks[k:])), flush=True)
         yield task, summary
+
+
+def _timed_cell_task(task: dict) -> tuple[dict, float]:
+    t0 = time.perf_counter()
+    return run_cell_task(task), time.perf_counter() - t0
+
+
+def _run_processes(tasks: list[dict], progress: bool, workers: int):
+    """The tasks in ``workers`` processes of this machine (the standard library's process pool, started
+    fresh with ``spawn``: no state of this process leaks into a cell), results as they finish."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    start, per_battle = time.perf_counter(), {}
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        pending = {pool.submit(_timed_cell_task, {k: v for k, v in task.items() if k != "keys"}): i
+                   for i, task in enumerate(tasks)}
+        waiting, done_count = set(range(len(tasks))), 0
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    i = pending.pop(future)
+                    summary, seconds = future.result()
+                    waiting.discard(i)
+                    done_count += 1
+                    per_battle.setdefault(tasks[i]["kind"], []).append(seconds / tasks[i]["episodes"])
+                    if progress:
+                        left = _time_left(per_battle, [tasks[j] for j in sorted(waiting)], min(workers, len(waiting)) or 1)
+                        print(_line(done_count, len(tasks), tasks[i], summary, start, left), flush=True)
+                    yield tasks[i], summary
+        except BaseException:
+            for future in pending:  # a failed cell (or Ctrl-C): the cells not started are not started
+                future.cancel()
+            raise
 
 
 def _run_ray(tasks: list[dict], progress: bool, address: str | None):
