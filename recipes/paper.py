@@ -62,7 +62,7 @@ def paper(cfg: DictConfig) -> dict:
     check_report(grid, grid.report, partial=bool(cfg.sections))  # and every table's and claim's cells
     team, adversaries = cfg.team, {}
     run = dict(device=cfg.device, threads=int(cfg.threads), stream=REPORT_STREAM, launcher=cfg.launcher,
-               ray_address=cfg.ray_address, workers=int(cfg.workers))
+               ray_address=cfg.ray_address, workers=cfg.workers)
     if cfg.retrain:
         team_cfg.seed, team_cfg.device, team_cfg.output_dir = int(cfg.seed), cfg.device, str(out / "train" / "team")
         print("== retrain: the QMIX team")

@@ -39,7 +39,7 @@ def robustness(cfg: DictConfig) -> dict:
     check_report(grid, grid.report, partial=bool(cfg.get("sections")))
     results = run_grid(grid, cfg.team, Path(cfg.output_dir), device=cfg.device, threads=int(cfg.threads),
                        stream=REPORT_STREAM, launcher=cfg.launcher, ray_address=cfg.ray_address,
-                       workers=int(cfg.get("workers", 1)),
+                       workers=cfg.get("workers"),
                        defence=OmegaConf.to_container(cfg.defence, resolve=True) if cfg.get("defence") else None)
     command = " ".join(["python recipes/robustness.py"] + sys.argv[1:])
     result = write_report(results, grid.report, cfg.output_dir, command=command, stream=REPORT_STREAM,

@@ -195,7 +195,12 @@ def test_ray_launcher_writes_the_same_cells_as_local(tmp_path):
 
 
 def test_worker_processes_write_the_same_cells_as_one_process(tmp_path):
-    team, advs = tiny_checkpoints(tmp_path)
+    import torchrl_marl_attack as tma
+
+    # a map registered in this process only: the spawned workers must know it too
+    tma.register_map(tma.MapSpec("test_workers_3m", allies=("marine",) * 3, enemies=("marine",) * 2,
+                                 episode_limit=30), overwrite=True)
+    team, advs = tiny_checkpoints(tmp_path, "test_workers_3m")
     cfg = _paper_cfg(team, advs, "victims_all=[0]", "targets=[lw]", "sweep_targets=[lw]")
     grid = _grid(cfg)
     local = run_grid(grid, cfg.team, tmp_path / "local", threads=1, progress=False)

@@ -27,7 +27,8 @@ itfgsm_step: 0.05
 device: cpu
 threads: 1
 launcher: local
-workers: 1                   # launcher local: cells run in this many processes at once (threads each)
+workers: null                # launcher local: cells run in this many processes at once (threads each);
+                             # null: this machine's CPUs over threads (at most 8), 1 on a GPU
 ray_address: null
 figures: true
 sections: null

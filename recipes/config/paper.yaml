@@ -18,9 +18,10 @@ victims_all: all             # the per-victim table's victims (a list, or all)
 victim_targets: [lw, owr]    # the per-victim table's targets (direct control and d-JSMA)
 seed: 0
 device: cpu
-threads: 2
+threads: 1
 launcher: local              # local (cells in this process) | ray (a Ray task per cell; pip install -e ".[ray]")
-workers: 1                   # launcher local: cells run in this many processes at once (threads each)
+workers: null                # launcher local: cells run in this many processes at once (threads each);
+                             # null: this machine's CPUs over threads (at most 8), 1 on a GPU
 ray_address: null            # ray: null starts or joins a local Ray; auto or ray://host:10001 reaches a cluster
 figures: true
 sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)

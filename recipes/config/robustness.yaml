@@ -17,9 +17,10 @@ epsilons: [0.1, 0.5, 1.0]
 itfgsm_step: 0.05
 l1_caps: [1.0, 2.0, 4.0, null]   # null: no cap
 device: cpu
-threads: 2
+threads: 1
 launcher: local              # local | ray
-workers: 1                   # launcher local: cells run in this many processes at once (threads each)
+workers: null                # launcher local: cells run in this many processes at once (threads each);
+                             # null: this machine's CPUs over threads (at most 8), 1 on a GPU
 ray_address: null
 figures: true
 sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)

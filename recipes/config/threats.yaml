@@ -44,9 +44,10 @@ budget_adversary: pretrained:ow_2s3z_budget25  # OW trained from scratch under t
 itfgsm_epsilon: 0.5
 itfgsm_step: 0.05
 device: cpu
-threads: 2
+threads: 1
 launcher: local              # local | ray
-workers: 1                   # launcher local: cells run in this many processes at once (threads each)
+workers: null                # launcher local: cells run in this many processes at once (threads each);
+                             # null: this machine's CPUs over threads (at most 8), 1 on a GPU
 ray_address: null
 figures: true
 sections: null               # a list: run only these sections of the grid (the report keeps the tables they fill)

@@ -14,8 +14,9 @@ from torchrl_marl_attack.experiments.compare import compare_runs
 from torchrl_marl_attack.experiments.config import compose_config
 from torchrl_marl_attack.experiments.grid import AdversaryRef, Cell, CellKey, Grid, select_sections
 from torchrl_marl_attack.experiments.report import check_claims, check_report, render_report, same_l1_comparison, write_report
-from torchrl_marl_attack.experiments.run import LAUNCHERS, GridResults, MissingCellError, missing_adversaries, run_grid, signature
+from torchrl_marl_attack.experiments.run import (LAUNCHERS, GridResults, MissingCellError, default_workers,
+                                                 missing_adversaries, run_grid, signature)
 
 __all__ = ["compare_runs", "compose_config", "evaluate_attack", "positive_int", "AdversaryRef", "Cell", "CellKey", "Grid", "GridResults",
-           "MissingCellError", "missing_adversaries", "select_sections", "run_grid", "signature", "LAUNCHERS", "render_report", "check_claims", "check_report",
+           "MissingCellError", "default_workers", "missing_adversaries", "select_sections", "run_grid", "signature", "LAUNCHERS", "render_report", "check_claims", "check_report",
            "same_l1_comparison", "write_report"]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,7 +46,7 @@ from torchrl_marl_attack.pretrained import (
 from torchrl_marl_attack.seeding import check_stream
 from torchrl_marl_attack.utils import atomic_json
 
-__all__ = ["GridResults", "MissingCellError", "run_grid", "missing_adversaries", "LAUNCHERS", "REPORT_FIELDS", "ATTACK_REPORT_FIELDS"]
+__all__ = ["GridResults", "MissingCellError", "run_grid", "default_workers", "missing_adversaries", "LAUNCHERS", "REPORT_FIELDS", "ATTACK_REPORT_FIELDS"]
 
 LAUNCHERS = ("local", "ray")
 #: summary fields a reused cell must have; a cell finished by an older version without them runs again
@@ -196,7 +197,7 @@ def missing_adversaries(grid: Grid, team: str, adversaries: dict | None = None) 
 
 def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 2, stream: str = "report",
              launcher: str = "local", ray_address: str | None = None, adversaries: dict | None = None,
-             defence=None, progress: bool = True, workers: int = 1) -> GridResults:
+             defence=None, progress: bool = True, workers: int | None = 1) -> GridResults:
     """Runs every cell of ``grid`` not finished yet in ``output_dir``; returns all summaries.
 
     Args:
@@ -204,7 +205,8 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
         device, threads, stream: of every cell (``threads``: torch's CPU threads, in each Ray task too).
         launcher: ``"local"`` (in this process) or ``"ray"`` (a Ray task per cell; ``ray_address`` reaches a
             cluster, None starts or joins a local Ray). Both run the same function on the same data.
-        workers: with ``launcher="local"``, cells run in this many processes at once (1: in this process).
+        workers: with ``launcher="local"``, cells run in this many processes at once (1: in this process;
+            None: :func:`default_workers`, this machine's CPUs over ``threads``).
             On a CPU, two one-thread processes measured faster than one two-thread process (the crafters'
             many small ops hardly use a second thread); no cell's battles or numbers change.
         adversaries: label -> checkpoint (or a list of them, each for the victim it was trained for),
@@ -221,6 +223,8 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
             raise ImportError("launcher='ray' needs Ray: pip install -e '.[ray]'") from None
     stream = check_stream(stream)
     threads = positive_int(threads, "threads")
+    if workers is None:
+        workers = default_workers(threads, device) if launcher == "local" else 1
     workers = positive_int(workers, "workers")
     if workers > 1 and launcher != "local":
         raise ValueError(f"workers={workers} is for launcher='local' (processes on this machine); launcher "
@@ -309,6 +313,22 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
                        defence=None if defence is None else defence.to_dict())
 
 
+def default_workers(threads: int, device="cpu", cap: int = 8) -> int:
+    """Worker processes for a grid on this machine: its usable CPUs over ``threads`` each (at most ``cap``),
+    one on a GPU (one process owns the device).
+
+        >>> default_workers(1, "cuda")
+        1
+    """
+    if str(device) != "cpu":
+        return 1
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        cpus = os.cpu_count() or 1
+    return max(1, min(cap, cpus // positive_int(threads, "threads")))
+
+
 def _line(k: int, n: int, task: dict, summary: dict, start: float, left_s: float | None) -> str:
     names = ", ".join(str(key) for key in task["keys"])
     left = "" if left_s is None else f", about {left_s / 60:.1f} min left"
@@ -336,6 +356,18 @@ def _run_local(tasks: list[dict], progress: bool):
         yield task, summary
 
 
+def _share_registries(maps: dict, units: dict) -> None:
+    """A worker process's start: the maps and unit types registered in the parent (a user's own map, for
+    example) registered here too; a spawned process has only the built-in ones."""
+    from torchrl_marl_attack.envs.maps import register_map
+    from torchrl_marl_attack.envs.units import register_unit_type
+
+    for unit in units.values():
+        register_unit_type(unit, overwrite=True)
+    for spec in maps.values():
+        register_map(spec, overwrite=True)
+
+
 def _timed_cell_task(task: dict) -> tuple[dict, float]:
     t0 = time.perf_counter()
     return run_cell_task(task), time.perf_counter() - t0
@@ -347,9 +379,12 @@ def _run_processes(tasks: list[dict], progress: bool, workers: int):
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    from torchrl_marl_attack.envs.maps import MAPS
+    from torchrl_marl_attack.envs.units import UNIT_TYPES
+
     start, per_battle = time.perf_counter(), {}
-    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_share_registries, initargs=(dict(MAPS), dict(UNIT_TYPES))) as pool:
         pending = {pool.submit(_timed_cell_task, {k: v for k, v in task.items() if k != "keys"}): i
                    for i, task in enumerate(tasks)}
         waiting, done_count = set(range(len(tasks))), 0
