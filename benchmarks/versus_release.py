@@ -11,7 +11,7 @@ torch, torchrl, tensordict and vmas).
 Tasks::
 
     # the paper grid (recipes/paper.py, its own defaults: every cell of Tables 1-2, the sweeps)
-    python benchmarks/versus_release.py --task paper --checkout-set 'victims_all=[0]'   # 0.2's cells; an hour here
+    python benchmarks/versus_release.py --task paper --checkout-set 'victims_all=[0]'   # 0.2's cells; 40-60 min here
     python benchmarks/versus_release.py --task paper --config-name paper_quick --checkout-set 'victims_all=[0]'
 
 (``victims_all=[0]``: today's paper grid adds a per-victim table, victims 1-4 beyond 0.2's cells; its
@@ -57,11 +57,11 @@ def extract(rev: str, into: str) -> str:
 
 def command(task: str, args, out: str, label: str) -> list[str]:
     extra = [*args.set, *(args.checkout_set if label.startswith("checkout") else [])]
+    threads = [] if args.threads is None else [f"threads={args.threads}"]  # None: each tree's own default
     if task == "paper":
         cmd = ["recipes/paper.py"] + (["--config-name", args.config_name] if args.config_name else [])
-        return cmd + [f"output_dir={out}", f"threads={args.threads}", *extra]
-    return ["recipes/train_team.py", f"total_steps={args.steps}", f"output_dir={out}", f"threads={args.threads}",
-            "resume=false", *extra]
+        return cmd + [f"output_dir={out}", *threads, *extra]
+    return ["recipes/train_team.py", f"total_steps={args.steps}", f"output_dir={out}", *threads, "resume=false", *extra]
 
 
 def run(tree: str, label: str, task: str, args, workdir: str) -> dict:
@@ -111,7 +111,10 @@ def kinds(out: str) -> dict:
 
 
 def print_kinds(results: dict) -> None:
-    """The per-kind table: cells and battle seconds (mean over rounds) of each tree, and their ratio."""
+    """The per-kind table: cells and battle seconds (mean over rounds) of each tree, and their ratio.
+
+    A cell's seconds are its own wall time: where cells ran in several worker processes at once, the
+    seconds of a tree add up to more than its wall time (each cell also ran beside another)."""
     names = sorted({k for v in results.values() for x in v for k in x["kinds"]})
     print(f"  {'kind of cell':<20} {'release cells':>13} {'release s':>10} {'checkout cells':>14} {'checkout s':>11} "
           f"{'ratio':>6}")
@@ -130,7 +133,9 @@ def main(argv=None) -> dict:
     p.add_argument("--rev", default=RELEASE, help=f"the earlier release (default {RELEASE}, version 0.2.0)")
     p.add_argument("--config-name", default=None, help="paper: another config of recipes/config (both trees)")
     p.add_argument("--steps", type=int, default=100_000, help="train: env steps")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads of both trees (default: each tree's own, as `make paper` runs it: 0.2 one "
+                        "process of 2 threads, today one thread per worker process, a worker per CPU)")
     p.add_argument("--set", nargs="*", default=[], help="more Hydra overrides, given to both trees")
     p.add_argument("--checkout-set", nargs="*", default=[],
                    help="overrides for this checkout only, e.g. victims_all=[0]: the paper grid of 0.2's cells "
@@ -140,7 +145,7 @@ def main(argv=None) -> dict:
     p.add_argument("--workdir", default=None, help="where the trees, outputs and logs go (default: a temp folder)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    if args.steps < 1 or args.repeat < 1 or args.threads < 1:
+    if args.steps < 1 or args.repeat < 1 or (args.threads is not None and args.threads < 1):
         p.error(f"--steps, --repeat and --threads must be >= 1 (got {args.steps}, {args.repeat}, {args.threads})")
     workdir = os.path.abspath(args.workdir or tempfile.mkdtemp(prefix="versus_release_"))  # the runs cd into their trees
     os.makedirs(workdir, exist_ok=True)
@@ -160,7 +165,8 @@ def main(argv=None) -> dict:
     if args.json:
         print(json.dumps(summary))
         return summary
-    print(f"\n{args.task}, {args.threads} threads, release {args.rev} vs this checkout (mean of {args.repeat}):")
+    threads = "each tree's default threads" if args.threads is None else f"{args.threads} threads"
+    print(f"\n{args.task}, {threads}, release {args.rev} vs this checkout (mean of {args.repeat}):")
     print(f"  wall: release {mean['release'] / 60:.2f} min, checkout {mean['checkout'] / 60:.2f} min, "
           f"ratio checkout/release {summary['wall_ratio_checkout_over_release']:.2f}")
     if args.task == "train":
