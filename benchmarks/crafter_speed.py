@@ -7,7 +7,9 @@ Compares, on a random 96-64-64-11 ReLU network and random inputs in [-1, 1] with
 random target action other than the clean argmax (all actions legal):
 
 * ours: JSMA with a fixed theta (eager and ``torch.compile``-fused pair search),
-  d-JSMA, it-FGSM, on the whole batch at once; and d-JSMA / it-FGSM query-only (on
+  d-JSMA, it-FGSM, on the whole batch at once; d-JSMA with its thetas one after the other
+  and all at once (``DynamicJSMA(wave=...)``) on ``--wave-batch`` inputs, a grid cell's
+  size; and d-JSMA / it-FGSM query-only (on
   SPSA / ZOO finite-difference estimates, ``attacks.access.QueryOracle``), with the
   queries per sample;
 * torchattacks' ``JSMA`` (pairwise, increasing only, loops over samples) on the first
@@ -118,6 +120,9 @@ def main(argv=None):
                         help="L0 budget of every JSMA (ours: max_l0, torchattacks and ART: gamma = this / 96)")
     parser.add_argument("--max-iter", type=int, default=50)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--wave-batch", type=int, default=128,
+                        help="d-JSMA with its thetas one at a time and at once, on this many inputs (a grid cell's "
+                             "attacked victims per step are tens to hundreds)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -149,6 +154,14 @@ def main(argv=None):
         rows.append(report(name, seconds, args.batch, x, r.x, target, net, r.iterations))
         rows.append(report(name + " [subset]", seconds * (sub.stop / args.batch), sub.stop, x[sub], r.x[sub],
                            target[sub], net, r.iterations[sub]))
+    # d-JSMA's thetas one after the other or at once (DynamicJSMA wave), at a grid cell's batch size: the same
+    # outcome; what changes is how many (larger) iterations it takes
+    small = slice(0, min(args.wave_batch, args.batch))
+    for label, wave in (("one theta at a time", 1), ("thetas at once", None)):
+        crafter = DynamicJSMA(compile=True, wave=wave, **budget)
+        r, seconds = timed(lambda: crafter(x[small], target[small], q_fn))
+        rows.append(report(f"ours d-JSMA (compiled), {label} [batch {small.stop}]", seconds, small.stop, x[small],
+                           r.x, target[small], net, r.iterations))
     # query-only: the same crafters on finite-difference estimates of the network's Jacobian (attacks.access)
     query_only = {
         "ours d-JSMA, queries (SPSA 32, reuse 8)": (DynamicJSMA(thetas=(0.5, 1.0, 2.0), **budget),
