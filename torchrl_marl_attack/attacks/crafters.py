@@ -591,7 +591,8 @@ class DynamicJSMA(JSMA):
             theta on every sample, up to ``len(thetas)`` times the work).
         wave: how many thetas are attempted at once, as one batch (the outcome is the same as one
             after the other; ``keep="first"`` stops an input's larger thetas once one succeeds);
-            None: as many as keep the batch within :attr:`AUTO_WAVE_ROWS` rows.
+            None: as many as keep the batch within :attr:`AUTO_WAVE_ROWS` rows. A query-only victim
+            (:mod:`~torchrl_marl_attack.attacks.access`) is always attacked one theta at a time.
 
     Example:
         >>> import torch
@@ -643,9 +644,14 @@ class DynamicJSMA(JSMA):
                                    sample=sample if cancel else None)
         return xa.view(T, N, -1), won.view(T, N), it.view(T, N)
 
-    def _waves(self, n: int) -> list[list[float]]:
-        """``thetas`` cut into the groups attempted at once, for ``n`` inputs."""
-        wave = max(1, self.AUTO_WAVE_ROWS // max(n, 1)) if self.wave is None else self.wave
+    def _waves(self, n: int, q_fn) -> list[list[float]]:
+        """``thetas`` cut into the groups attempted at once, for ``n`` inputs. A query-only victim gets one
+        theta at a time: its per-step query budget and its reuse of estimates (the clean input's for every
+        retry) count the attempts one after the other."""
+        if gradient_free(q_fn):
+            wave = 1
+        else:
+            wave = max(1, self.AUTO_WAVE_ROWS // max(n, 1)) if self.wave is None else self.wave
         return [self.thetas[k:k + wave] for k in range(0, len(self.thetas), wave)]
 
     def forward(self, x, target, q_fn, action_mask=None):
@@ -660,7 +666,7 @@ class DynamicJSMA(JSMA):
         success = torch.zeros(N, dtype=torch.bool, device=x0.device)
         iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
         todo = torch.arange(N, device=x0.device)
-        for thetas in self._waves(N):
+        for thetas in self._waves(N, q_fn):
             if todo.numel() == 0:
                 break
             xa, won, it = self._attempts(x0[todo], target[todo], reindex(q_fn, todo), thetas,
@@ -683,7 +689,7 @@ class DynamicJSMA(JSMA):
         best_l1 = torch.full((N,), torch.inf, dtype=x0.dtype, device=x0.device)
         iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
         todo = torch.arange(N, device=x0.device)
-        for thetas in self._waves(N):
+        for thetas in self._waves(N, q_fn):
             if todo.numel() == 0:
                 break
             xs, wons, its = self._attempts(x0[todo], target[todo], reindex(q_fn, todo), thetas,
