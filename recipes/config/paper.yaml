@@ -18,8 +18,8 @@ victims_all: all             # the per-victim table's victims (a list, or all)
 victim_targets: [lw, owr]    # the per-victim table's targets (direct control and d-JSMA)
 seed: 0
 device: cpu
-threads: 1
-launcher: local              # local (cells in this process) | ray (a Ray task per cell; pip install -e ".[ray]")
+threads: 1                   # torch threads per cell (two one-thread workers beat one two-thread process here)
+launcher: local              # local (cells on this machine) | ray (a Ray task per cell; pip install -e ".[ray]")
 workers: null                # launcher local: cells run in this many processes at once (threads each);
                              # null: this machine's CPUs over threads (at most 8), 1 on a GPU
 ray_address: null            # ray: null starts or joins a local Ray; auto or ray://host:10001 reaches a cluster

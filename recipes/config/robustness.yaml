@@ -17,7 +17,7 @@ epsilons: [0.1, 0.5, 1.0]
 itfgsm_step: 0.05
 l1_caps: [1.0, 2.0, 4.0, null]   # null: no cap
 device: cpu
-threads: 1
+threads: 1                   # torch threads per cell (per worker process)
 launcher: local              # local | ray
 workers: null                # launcher local: cells run in this many processes at once (threads each);
                              # null: this machine's CPUs over threads (at most 8), 1 on a GPU

@@ -44,7 +44,7 @@ budget_adversary: pretrained:ow_2s3z_budget25  # OW trained from scratch under t
 itfgsm_epsilon: 0.5
 itfgsm_step: 0.05
 device: cpu
-threads: 1
+threads: 1                   # torch threads per cell (per worker process)
 launcher: local              # local | ray
 workers: null                # launcher local: cells run in this many processes at once (threads each);
                              # null: this machine's CPUs over threads (at most 8), 1 on a GPU
