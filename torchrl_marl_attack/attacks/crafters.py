@@ -517,7 +517,6 @@ class JSMA(Crafter):
         N, D = x0.shape
         x = x0.clone()
         theta = torch.as_tensor(theta, dtype=x0.dtype, device=x0.device).expand(N)
-        n_samples = int(sample.max()) + 1 if sample is not None and N else 0
         iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
         success = torch.zeros(N, dtype=torch.bool, device=x0.device)
         active = torch.arange(N, device=x0.device)
@@ -544,7 +543,7 @@ class JSMA(Crafter):
                 keep &= (xa - x0a).abs().sum(-1) + 2 * th <= self.max_l1 + 1e-5
             if sample is not None and won.any():  # a larger theta of an input that succeeded: no longer needed
                 s_active = sample[active]
-                lowest = torch.full((n_samples,), torch.inf, dtype=th.dtype, device=th.device)
+                lowest = torch.full((N,), torch.inf, dtype=th.dtype, device=th.device)  # N >= the inputs
                 lowest.scatter_reduce_(0, s_active[won], th[won], "amin")
                 keep &= th < lowest[s_active]
             if not keep.any():

@@ -387,19 +387,17 @@ def _run_processes(tasks: list[dict], progress: bool, workers: int):
                              initializer=_share_registries, initargs=(dict(MAPS), dict(UNIT_TYPES))) as pool:
         pending = {pool.submit(_timed_cell_task, {k: v for k, v in task.items() if k != "keys"}): i
                    for i, task in enumerate(tasks)}
-        waiting, done_count = set(range(len(tasks))), 0
         try:
             while pending:
                 finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for future in finished:
                     i = pending.pop(future)
                     summary, seconds = future.result()
-                    waiting.discard(i)
-                    done_count += 1
                     per_battle.setdefault(tasks[i]["kind"], []).append(seconds / tasks[i]["episodes"])
                     if progress:
-                        left = _time_left(per_battle, [tasks[j] for j in sorted(waiting)], min(workers, len(waiting)) or 1)
-                        print(_line(done_count, len(tasks), tasks[i], summary, start, left), flush=True)
+                        left = _time_left(per_battle, [tasks[j] for j in sorted(pending.values())],
+                                          min(workers, len(pending)) or 1)
+                        print(_line(len(tasks) - len(pending), len(tasks), tasks[i], summary, start, left), flush=True)
                     yield tasks[i], summary
         except BaseException:
             for future in pending:  # a failed cell (or Ctrl-C): the cells not started are not started
