@@ -18,7 +18,7 @@ from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration
 from torchrl.objectives import ValueEstimators
 
 import torchrl_marl_attack as tma
-from torchrl_marl_attack.modules import AgentQNetwork, make_exploration, make_mixer, make_team_policy, team_env
+from torchrl_marl_attack.modules import AgentQNetwork, AnnealedEGreedy, make_exploration, make_mixer, make_team_policy, team_env
 from torchrl_marl_attack.objectives import RecurrentQMixerLoss
 from torchrl_marl_attack.pretrained import CheckpointMismatchError, load_team, save_team
 
@@ -141,6 +141,22 @@ def test_greedy_and_epsilon_greedy_never_pick_an_illegal_action(seed, eps):
     assert mask.gather(-1, action[..., None]).all()
     action = policy(td.clone())["agents", "action"]
     assert mask.gather(-1, action[..., None]).all()
+
+
+@settings(max_examples=25, deadline=None)
+@given(eps_init=st.sampled_from([1.0, 0.9, 0.3]), eps_end=st.sampled_from([0.05, 0.2, 0.0]),
+       annealing=st.sampled_from([1, 7, 1000, 50_000]), frames=st.lists(st.integers(0, 3000), min_size=1, max_size=6))
+def test_annealed_egreedy_steps_to_torchrls_bits(eps_init, eps_end, annealing, frames):
+    """Its step is TorchRL's EGreedyModule.step, bit for bit, at any batch of frames (through the floor too)."""
+    from torchrl.data import Categorical
+    from torchrl.modules import EGreedyModule
+
+    kwargs = dict(eps_init=eps_init, eps_end=eps_end, annealing_num_steps=annealing)
+    ours, theirs = AnnealedEGreedy(Categorical(5), **kwargs), EGreedyModule(Categorical(5), **kwargs)
+    for n in frames:
+        ours.step(n)
+        theirs.step(n)
+        assert ours.eps.dtype == theirs.eps.dtype and ours.eps.item() == theirs.eps.item(), (n, ours.eps, theirs.eps)
 
 
 def test_team_env_carries_the_gru_state_and_passes_spec_checks():

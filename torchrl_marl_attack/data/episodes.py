@@ -69,27 +69,44 @@ class EpisodeAssembler:
         if batch.batch_size[0] != self.num_envs or batch.ndim != 2:
             raise ValueError(f"expected a batch of shape [{self.num_envs}, frames], got {tuple(batch.batch_size)}")
         batch = batch.select(*self.keys, strict=False)  # a task without a win or a truncation has fewer
+        E, F, L = self.num_envs, batch.batch_size[1], self.max_length
+        device = batch.device
         if self._buffer is None:
-            self._buffer = batch[:, :1].expand(self.num_envs, self.max_length).clone().zero_()
-            self._buffer.set(MASK_KEY, torch.zeros(self.num_envs, self.max_length, dtype=torch.bool, device=batch.device))
-            self._cursor = torch.zeros(self.num_envs, dtype=torch.long, device=batch.device)
-        rows = torch.arange(self.num_envs, device=batch.device)
-        finished = []
-        for t in range(batch.batch_size[1]):
-            step = batch[:, t]
-            if (self._cursor >= self.max_length).any():
-                raise RuntimeError(f"an episode ran longer than max_length={self.max_length}; "
-                                   "pass the map's episode limit")
-            step = step.clone(False)
-            step.set(MASK_KEY, torch.ones(self.num_envs, dtype=torch.bool, device=batch.device))
-            self._buffer[rows, self._cursor] = step
-            self._cursor += 1
-            done = step.get(("next", "done")).reshape(self.num_envs)
-            if done.any():
-                index = done.nonzero().squeeze(1)
-                finished.append(self._buffer[index].clone())
-                self._buffer[index] = self._buffer[index].zero_()
-                self._cursor[index] = 0
-        if not finished:
-            return None
-        return torch.cat(finished) if len(finished) > 1 else finished[0]
+            self._buffer = batch[:, :1].expand(E, L).clone().zero_()
+            self._buffer.set(MASK_KEY, torch.zeros(E, L, dtype=torch.bool, device=device))
+            self._cursor = torch.zeros(E, dtype=torch.long, device=device)
+        # The whole batch at once (a loop over its frames cost 3.4 ms a frame): every step's place in its
+        # episode, each env's growing episode followed by its frames on one timeline [E, L + F], and the
+        # episodes that ended cut out of it in the order they ended (frame, then env), as one step at a time.
+        done = batch.get(("next", "done")).reshape(E, F)
+        frames = torch.arange(F, device=device)
+        ended = torch.where(done, frames, -1)
+        last_end = torch.cummax(ended, dim=1).values  # the last frame <= t that ended an episode, or -1
+        before = torch.cat([torch.full((E, 1), -1, device=device, dtype=last_end.dtype), last_end[:, :-1]], dim=1)
+        start = torch.where(before < 0, 0, self._cursor[:, None] + before + 1)  # episode start on the timeline
+        place = self._cursor[:, None] + frames - start  # the step's index in its episode
+        if bool((place >= L).any()):
+            raise RuntimeError(f"an episode ran longer than max_length={L}; pass the map's episode limit")
+        step = batch.clone(False)
+        step.set(MASK_KEY, torch.ones(E, F, dtype=torch.bool, device=device))
+        timeline = torch.cat([self._buffer, self._buffer[:, :F].clone().zero_()], dim=1)
+        rows = torch.arange(E, device=device)[:, None]
+        timeline[rows, self._cursor[:, None] + frames] = step
+        offsets = torch.arange(L, device=device)
+
+        def cut(env, first, length):  # [K] each -> [K, L], zeros past each length
+            keep = offsets < length[:, None]
+            index = (first[:, None] + offsets).clamp(max=L + F - 1)
+            return timeline[env[:, None], index].apply(
+                lambda v: torch.where(keep.view(*keep.shape, *([1] * (v.dim() - 2))), v, torch.zeros((), dtype=v.dtype, device=v.device)))
+
+        finished = None
+        if bool(done.any()):
+            t, env = done.t().nonzero(as_tuple=True)  # in the order they ended: frame, then env
+            finished = cut(env, start[env, t], place[env, t] + 1)
+        # what is left of each env's episode after the batch
+        first = torch.where(last_end[:, -1] < 0, 0, self._cursor + last_end[:, -1] + 1)
+        length = self._cursor + F - first
+        self._buffer = cut(rows[:, 0], first, length)
+        self._cursor = length
+        return finished

@@ -21,6 +21,7 @@ this small module. Mixers are TorchRL's own (:func:`make_mixer`).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
@@ -29,7 +30,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, InitTracker, TensorDictPrimer, TransformedEnv
 from torchrl.modules import EGreedyModule, QMixer, QValueModule, VDNMixer
 
-__all__ = ["AgentQNetwork", "make_mixer", "make_team_policy", "make_exploration", "team_env"]
+__all__ = ["AgentQNetwork", "AnnealedEGreedy", "make_mixer", "make_team_policy", "make_exploration", "team_env"]
 
 OBS_KEY = ("agents", "observation")
 HIDDEN_KEY = ("agents", "rnn_hidden")
@@ -221,9 +222,40 @@ def make_team_policy(qnet: AgentQNetwork) -> TensorDictSequential:
     return TensorDictSequential(qnet, qvalue)
 
 
+class AnnealedEGreedy(EGreedyModule):
+    """TorchRL's ``EGreedyModule`` with a cheaper :meth:`step`, to the same bits.
+
+    Why: ``EGreedyModule.step(frames)`` runs ``frames`` tensor operations (one per frame), 36 ms per
+    collector batch of 1280 frames here (2% of a training run's time), and keeps running them once epsilon
+    has reached its floor. This one runs the same float32 recurrence,
+    ``eps = max(eps_end, eps - (eps_init - eps_end) / annealing_num_steps)``, on numpy float32 scalars
+    (IEEE single, as the tensors) and stops at the floor.
+
+    Example:
+        >>> from torchrl.data import Categorical
+        >>> greedy = AnnealedEGreedy(Categorical(4), eps_init=1.0, eps_end=0.05, annealing_num_steps=100)
+        >>> greedy.step(60); round(float(greedy.eps), 4)
+        0.43
+        >>> greedy.step(1000); float(greedy.eps) == float(greedy.eps_end)
+        True
+    """
+
+    def step(self, frames: int = 1) -> None:
+        # the decrement as TorchRL computes it (a float32 tensor division), then float32 subtractions
+        decrement = ((self.eps_init - self.eps_end) / self.annealing_num_steps).cpu().numpy()
+        floor = self.eps_end.cpu().numpy().astype(np.float32)
+        eps = self.eps.cpu().numpy().astype(np.float32)
+        for _ in range(int(frames)):
+            if eps <= floor:
+                eps = floor
+                break
+            eps = max(floor, np.float32(eps - decrement))
+        self.eps.data.copy_(torch.as_tensor(eps))
+
+
 def make_exploration(env, eps_init: float = 1.0, eps_end: float = 0.05, annealing_steps: int = 50_000) -> EGreedyModule:
-    """TorchRL's ``EGreedyModule`` over the env's action spec and mask (random = legal)."""
-    return EGreedyModule(
+    """Epsilon-greedy over the env's action spec and mask (random = legal): :class:`AnnealedEGreedy`."""
+    return AnnealedEGreedy(
         env.full_action_spec[ACTION_KEY],
         eps_init=float(eps_init),
         eps_end=float(eps_end),

@@ -41,7 +41,6 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import Categorical, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType
-from torchrl.modules import EGreedyModule
 from torchrl.objectives import HardUpdate, ValueEstimators
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
@@ -55,7 +54,7 @@ from torchrl_marl_attack.attacks.timing import (BUDGET_ATTACKED_KEY, BUDGET_KEY,
                                                 budget_action_mask, budget_features, check_timing_options)
 from torchrl_marl_attack.defences.defence import Defence
 from torchrl_marl_attack.evaluation import evaluate
-from torchrl_marl_attack.modules import make_team_policy, team_env
+from torchrl_marl_attack.modules import AnnealedEGreedy, make_team_policy, team_env
 from torchrl_marl_attack.objectives import OWRLoss
 from torchrl_marl_attack.pretrained import (adversary_budget, load_adversary, load_team, make_adversary_network, read_metadata,
                                             resolve_adversary_path, resolve_team_path, save_adversary, trained_enemy_ai)
@@ -251,7 +250,7 @@ def train_adversary(cfg: DictConfig) -> dict:
     else:
         target = BudgetedLearnedTarget(network, cfg.victim, fraction, base.map.episode_limit, state_key=state_key)
         decide, keys = (BudgetDecision(cfg.victim, n_actions),), (TIMED_ACTION_KEY, TIMED_MASK_KEY)
-    exploration = EGreedyModule(Categorical(n_actions + int(fraction is not None), shape=action_shape, device=device),
+    exploration = AnnealedEGreedy(Categorical(n_actions + int(fraction is not None), shape=action_shape, device=device),
                                 eps_init=float(cfg.exploration.eps_start), eps_end=float(cfg.exploration.eps_end),
                                 annealing_num_steps=int(cfg.exploration.anneal_steps),
                                 action_key=keys[0], action_mask_key=keys[1])
