@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from torchrl_marl_attack.attacks import CRAFTERS as CRAFTER_NAMES
 from torchrl_marl_attack.attacks import make_crafter
+from torchrl_marl_attack.attacks import stateless_q
 from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, DynamicJSMA, ItFGSM, best_pair, legal_argmax, pair_saliency
 from torchrl_marl_attack.attacks.factory import CRAFTER_OPTIONS
 from torchrl_marl_attack.envs import ObservationLayout
@@ -188,6 +189,21 @@ def test_compiled_pair_search_matches_eager():
     compiled = best_pair(alpha, beta, up, down, compile=True)
     for e, c in zip(eager, compiled):
         assert torch.allclose(e.float(), c.float())
+
+
+@pytest.mark.parametrize("budget", [{"max_l0": 6}, {"max_l1": 2.5, "max_linf": 0.5}])
+def test_compiled_jsma_takes_the_eager_steps(budget):
+    """compile=True fuses each iteration's move: every input, success and iteration count as eager, bit for bit
+    (feature mask, action masks, budgets; d-JSMA's batched thetas too)."""
+    net, x, target, mask = _setup(11, n=48)
+    legal = _legal(11, target)
+    q = stateless_q(net)(None)
+    for make in (lambda c: JSMA(theta=0.3, max_iter=12, feature_mask=mask, compile=c, **budget),
+                 lambda c: DynamicJSMA(thetas=(0.1, 0.4), max_iter=8, feature_mask=mask, compile=c, **budget)):
+        eager, compiled = make(False)(x, target, q, legal), make(True)(x, target, q, legal)
+        assert eager.success.any() and (eager.iterations > 1).any()  # real searches, not trivial ones
+        for field in ("x", "success", "iterations", "l0", "l1"):
+            assert torch.equal(getattr(eager, field), getattr(compiled, field)), field
 
 
 def test_masked_jsma_ignores_illegal_actions():

@@ -31,7 +31,8 @@ an analytic ``q_fn.jacobian(x, index) -> (Q, dQ/dx)``, as
 :meth:`~torchrl_marl_attack.modules.AgentQNetwork.agent_q_function` does), and the
 best pair is found in two passes (the best partner of every feature, then the best
 feature) without materialising the [N, D, D] saliency map more than a chunk at a
-time; ``compile=True`` fuses that pass with ``torch.compile``.
+time; ``compile=True`` fuses each iteration's move (the features that may move, both passes,
+the step, the projection) with ``torch.compile``.
 
 Options common to all: a feature mask (``feature_mask`` [D] bool, e.g. only the
 continuous features of :class:`~torchrl_marl_attack.envs.ObservationLayout`), the
@@ -215,33 +216,48 @@ def _partner_scores(up_alpha, down_alpha, beta, diagonal, exclusive=None):
     return s.amax(-1)
 
 
-def _best_pair(alpha, beta, up, down, exclusive, chunk: int | None, partner_scores=_partner_scores):
-    """:func:`best_pair`'s body; ``chunk=None``: one pass over every sample."""
-    N, D = alpha.shape
+def _signed_alphas(alpha, up, down):
+    """``alpha`` where a feature may increase and ``-alpha`` where it may decrease, ``-inf`` elsewhere
+    (the inputs of :func:`_partner_scores`)."""
     ninf = torch.full((), -torch.inf, dtype=alpha.dtype, device=alpha.device)
-    up_alpha, down_alpha = torch.where(up, alpha, ninf), torch.where(down, -alpha, ninf)
-    diagonal = torch.zeros(D, D, dtype=alpha.dtype, device=alpha.device).fill_diagonal_(-torch.inf)
-    ex = None if exclusive is None else exclusive.to(alpha.dtype)
+    return torch.where(up, alpha, ninf), torch.where(down, -alpha, ninf)
+
+
+def _pair_rows(up_alpha, down_alpha, beta, exclusive, chunk: int | None, partner_scores=_partner_scores):
+    """Every feature's best partner score [N, D] (``chunk``: samples per pass, None: one pass)."""
+    N, D = up_alpha.shape
+    diagonal = torch.zeros(D, D, dtype=up_alpha.dtype, device=up_alpha.device).fill_diagonal_(-torch.inf)
     if chunk is None:
-        rows = partner_scores(up_alpha, down_alpha, beta, diagonal, ex)
-    else:
-        rows = torch.cat([partner_scores(up_alpha[k:k + chunk], down_alpha[k:k + chunk], beta[k:k + chunk],
-                                          diagonal, None if ex is None else ex[k:k + chunk])
-                          for k in range(0, N, chunk)])
+        return partner_scores(up_alpha, down_alpha, beta, diagonal, exclusive)
+    return torch.cat([partner_scores(up_alpha[k:k + chunk], down_alpha[k:k + chunk], beta[k:k + chunk], diagonal,
+                                     None if exclusive is None else exclusive[k:k + chunk])
+                      for k in range(0, N, chunk)])
+
+
+def _pair_from_rows(rows, alpha, beta, up_alpha, down_alpha, exclusive):
+    """The best feature (the first maximum of ``rows``), then its best partner: ``(score, i, j, direction)``."""
     score, i = rows.max(-1)
     # second pass: the best partner of the best feature, one row per sample (same float formula)
     b = beta.gather(1, i[:, None]) + beta
     su = torch.relu(up_alpha.gather(1, i[:, None]) + up_alpha) * torch.relu(-b)
     sd = torch.relu(down_alpha.gather(1, i[:, None]) + down_alpha) * torch.relu(b)
     s = torch.maximum(su, sd).scatter(1, i[:, None], 0.0)
-    if ex is not None:
-        s = s * (1 - ex.gather(1, i[:, None]) * ex)
+    if exclusive is not None:
+        s = s * (1 - exclusive.gather(1, i[:, None]) * exclusive)
     j = s.argmax(-1)
     direction = torch.sign(alpha.gather(1, i[:, None]) + alpha.gather(1, j[:, None])).squeeze(1)
     return score, i, j, direction
 
 
 _compiled_partner_scores = None
+
+
+def _compiled_pair_pass():
+    """:func:`_partner_scores` through ``torch.compile``, once per process."""
+    global _compiled_partner_scores
+    if _compiled_partner_scores is None:
+        _compiled_partner_scores = torch.compile(_partner_scores, dynamic=True)
+    return _compiled_partner_scores
 
 
 def best_pair(alpha, beta, up, down, exclusive=None, compile: bool = False, chunk: int = 32):
@@ -261,18 +277,82 @@ def best_pair(alpha, beta, up, down, exclusive=None, compile: bool = False, chun
         pair is admissible), the pair (first maximum in row-major order, as an
         argmax over :func:`pair_saliency`'s flattened map) and ``sign(a_i + a_j)``.
     """
-    global _compiled_partner_scores
     if alpha.shape[0] == 0:
         empty = alpha.new_zeros(0, dtype=torch.long)
         return alpha.new_zeros(0), empty, empty, alpha.new_zeros(0)
-    if exclusive is not None and not exclusive.any():
+    ex = None if exclusive is None or not exclusive.any() else exclusive.to(alpha.dtype)
+    up_alpha, down_alpha = _signed_alphas(alpha, up, down)
+    rows = (_pair_rows(up_alpha, down_alpha, beta, ex, None, _compiled_pair_pass()) if compile
+            else _pair_rows(up_alpha, down_alpha, beta, ex, chunk))
+    return _pair_from_rows(rows, alpha, beta, up_alpha, down_alpha, ex)
+
+
+def _project(x_new, x0, feature_mask, max_linf: float | None, lo: float, hi: float):
+    """Feature mask, Linf budget and bounds, in that order (all keep the earlier ones)."""
+    x_new = torch.where(feature_mask, x_new, x0)
+    if max_linf is not None:
+        x_new = torch.minimum(torch.maximum(x_new, x0 - max_linf), x0 + max_linf)
+    return x_new.clamp(lo, hi)
+
+
+def _move_inputs(x, x0, alpha, feature_mask, lo: float, hi: float, max_linf: float | None, max_l0: int | None):
+    """The features that may move, as the pair pass's inputs: ``(up_alpha, down_alpha, exclusive)``.
+
+    Bounds, feature mask, the Linf budget; with an L0 budget, only changed features once it is spent and
+    never two new ones when one is left (``exclusive`` [M, D] float 0/1, None without an L0 budget).
+    """
+    up = (x < hi) & feature_mask
+    down = (x > lo) & feature_mask
+    if max_linf is not None:
+        up &= (x - x0) < max_linf - 1e-6
+        down &= (x0 - x) < max_linf - 1e-6
+    exclusive = None
+    if max_l0 is not None:
+        changed = x != x0
+        left = max_l0 - changed.sum(-1, keepdim=True)  # features that may still change
+        up &= changed | (left > 0)
+        down &= changed | (left > 0)
+        exclusive = (~changed & (left == 1)).to(alpha.dtype)  # one left: not two new features
+    return *_signed_alphas(alpha, up, down), exclusive
+
+
+def _move_step(x, x0, alpha, beta, up_alpha, down_alpha, exclusive, rows, theta, feature_mask, lo: float, hi: float,
+               max_linf: float | None):
+    """The best pair from the pair pass's ``rows``, a step of ``theta`` on both its features, the projection:
+    ``(x_new, movable)``; ``movable`` [M] is False where no pair is admissible (``x_new`` is then ``x``)."""
+    score, i, j, direction = _pair_from_rows(rows, alpha, beta, up_alpha, down_alpha, exclusive)
+    movable = score > 0
+    step = (direction * theta)[:, None]
+    delta = torch.zeros_like(x).scatter_(1, i[:, None], step).scatter_(1, j[:, None], step)
+    return _project(x + delta * movable[:, None], x0, feature_mask, max_linf, lo, hi), movable
+
+
+_compiled_move = None
+
+
+def _jsma_move(x, x0, alpha, beta, theta, feature_mask, lo: float, hi: float, max_linf: float | None,
+               max_l0: int | None, compile: bool = False):
+    """One JSMA iteration after the Jacobian, for every row: ``(x_new, movable)``.
+
+    Three pieces: the admissible features (:func:`_move_inputs`), the pair pass (:func:`_partner_scores`),
+    the pair and the step (:func:`_move_step`). With ``compile``, each piece is compiled on its own
+    (``torch.compile``, once per process and kind of budget). Why not one compiled function: fused whole,
+    the pair pass took the feature masks into its D x D loop and JSMA measured 2x slower without a
+    budget; in three pieces, 1.0-1.3x faster than the pair pass compiled alone (eager work around it),
+    the same bits (tests compare it with eager).
+    """
+    global _compiled_move
+    if not compile:
+        inputs, pair_pass, step = _move_inputs, _partner_scores, _move_step
+    else:
+        if _compiled_move is None:
+            _compiled_move = (torch.compile(_move_inputs, dynamic=True), torch.compile(_move_step, dynamic=True))
+        (inputs, step), pair_pass = _compiled_move, _compiled_pair_pass()
+    up_alpha, down_alpha, exclusive = inputs(x, x0, alpha, feature_mask, lo, hi, max_linf, max_l0)
+    if exclusive is not None and not exclusive.any():  # no pair is exclusive: the cheaper pass
         exclusive = None
-    if compile:
-        # only the pair pass is compiled: compiling the whole search measured 3x slower
-        if _compiled_partner_scores is None:
-            _compiled_partner_scores = torch.compile(_partner_scores, dynamic=True)
-        return _best_pair(alpha, beta, up, down, exclusive, None, _compiled_partner_scores)
-    return _best_pair(alpha, beta, up, down, exclusive, chunk)
+    rows = _pair_rows(up_alpha, down_alpha, beta, exclusive, None if compile else 32, pair_pass)
+    return step(x, x0, alpha, beta, up_alpha, down_alpha, exclusive, rows, theta, feature_mask, lo, hi, max_linf)
 
 
 class Crafter(torch.nn.Module):
@@ -316,10 +396,7 @@ class Crafter(torch.nn.Module):
 
     def _project(self, x_new: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
         """Feature mask, Linf budget and bounds (in that order; all keep earlier ones)."""
-        x_new = torch.where(self._mask(x0), x_new, x0)
-        if self.max_linf is not None:
-            x_new = torch.minimum(torch.maximum(x_new, x0 - self.max_linf), x0 + self.max_linf)
-        return x_new.clamp(*self.bounds)
+        return _project(x_new, x0, self._mask(x0), self.max_linf, *self.bounds)
 
     def _result(self, x, x0, success, iterations) -> CraftResult:
         if self.on_failure == "clean":
@@ -466,7 +543,9 @@ class JSMA(Crafter):
     Args:
         theta: the step on each of the two features.
         max_iter: iteration limit per attempt.
-        compile: fuse the pair search with ``torch.compile`` (see :func:`best_pair`).
+        compile: fuse each iteration's move (the admissible features, the pair search, the step and
+            the projection) with ``torch.compile`` (once per process and kind of budget, a few seconds;
+            the same bits).
 
     Example:
         >>> import torch
@@ -486,24 +565,6 @@ class JSMA(Crafter):
         if max_iter < 1:
             raise ValueError(f"max_iter must be >= 1, got {max_iter}")
         self.theta, self.max_iter, self.compile = float(theta), int(max_iter), bool(compile)
-
-    def _movable(self, x: torch.Tensor, x0: torch.Tensor):
-        """[M, D] features that may go up / down, and [M, D] pairwise-exclusive ones (L0)."""
-        lo, hi = self.bounds
-        mask = self._mask(x)
-        up = (x < hi) & mask
-        down = (x > lo) & mask
-        if self.max_linf is not None:
-            up &= (x - x0) < self.max_linf - 1e-6
-            down &= (x0 - x) < self.max_linf - 1e-6
-        exclusive = None
-        if self.max_l0 is not None:
-            changed = x != x0
-            left = self.max_l0 - changed.sum(-1, keepdim=True)  # features that may still change
-            up &= changed | (left > 0)
-            down &= changed | (left > 0)
-            exclusive = ~changed & (left == 1)  # one left: not two new features
-        return up, down, exclusive
 
     def attempt(self, x0: torch.Tensor, target: torch.Tensor, q_fn: QFunction, theta: float | torch.Tensor,
                 action_mask: torch.Tensor | None = None, sample: torch.Tensor | None = None):
@@ -525,6 +586,7 @@ class JSMA(Crafter):
         elif N:
             with torch.no_grad():
                 n = q_fn(x0[:1], active[:1]).shape[-1]
+        feature_mask = self._mask(x0)
         for _ in range(self.max_iter + 1):
             if active.numel() == 0:
                 break
@@ -549,15 +611,8 @@ class JSMA(Crafter):
             if not keep.any():
                 break
             active, xa, x0a, ta, grads, th = active[keep], xa[keep], x0a[keep], ta[keep], grads[keep], th[keep]
-            alpha, beta = grads[:, 0], grads[:, 1]
-            up, down, exclusive = self._movable(xa, x0a)
-            score, i, j, direction = best_pair(alpha, beta, up, down, exclusive, compile=self.compile)
-            movable = score > 0
-            rows = torch.arange(active.numel(), device=x0.device)
-            step = torch.zeros_like(xa)
-            step[rows, i] = direction * th
-            step[rows, j] = direction * th
-            x_new = self._project(xa + step * movable[:, None], x0a)
+            x_new, movable = _jsma_move(xa, x0a, grads[:, 0], grads[:, 1], th, feature_mask, *self.bounds,
+                                        self.max_linf, self.max_l0, compile=self.compile)
             x[active] = x_new
             iterations[active] += movable.long()
             # a sample with no admissible pair left stops (torchattacks keeps pushing feature 0)
