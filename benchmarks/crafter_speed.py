@@ -137,7 +137,7 @@ def main(argv=None):
     jac_flops = 2 * (11 * 64 * 64 + 11 * 64 * 96)  # the Jacobian's multiply-adds, per sample
     ideal_us = 1e6 * jac_flops / (gflops * 1e9)
 
-    # warm-up (and the one-off torch.compile of the pair search) outside the timings
+    # warm-up (and the one-off torch.compile of JSMA's move) outside the timings
     budget = dict(max_iter=args.max_iter, max_l0=max_features)
     compiled = JSMA(theta=args.theta, compile=True, **budget)
     _, compile_s = timed(lambda: compiled(x[:256], target[:256], q_fn))
@@ -188,7 +188,7 @@ def main(argv=None):
           f"changed (ours: at most {args.max_iter} iterations per attempt); torchattacks on the first {sub.stop} "
           f"inputs, ART on the first {art_n}")
     print(f"matmul speed {gflops:.1f} GFLOP/s -> FLOP ideal of one JSMA iteration {ideal_us:.2f} us/sample; "
-          f"torch.compile of the pair search {compile_s:.1f} s (once)\n")
+          f"torch.compile of JSMA's move {compile_s:.1f} s (once)\n")
     print("| method | samples | us/sample | success | mean L1 | mean L1 (successes) | us/sample-iteration | "
           "queries/sample |")
     print("|---|---|---|---|---|---|---|---|")
