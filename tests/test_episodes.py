@@ -73,6 +73,19 @@ def test_episodes_equal_the_step_by_step_assembly(seed, num_envs, frames, p_done
             assert bool(got.get(("next", "done"))[torch.arange(len(lengths)), lengths - 1].all())
 
 
+def test_batches_longer_than_the_episode_limit():
+    """More frames per batch than an episode may last (a short task, a long rollout): several episodes of an
+    env end in one batch, as step by step."""
+    batches = list(_batches(3, 2, 8, 3, 0.0))
+    for k, b in enumerate(batches):  # env 0: episodes of 3 steps across batches; env 1: of 1 step
+        frames = torch.arange(8) + 8 * k
+        b.set(("next", "done"), torch.stack([(frames + 1) % 3 == 0, torch.ones(8, dtype=torch.bool)])[..., None])
+    assembler = EpisodeAssembler(2, 3, keys=KEYS)
+    for got, want in zip((assembler.add(b) for b in batches), _reference(batches, 2, 3)):
+        assert got.batch_size == want.batch_size and got.batch_size[0] >= 10
+        assert all(torch.equal(got.get(k), want.get(k)) for k in want.keys(True, True))
+
+
 def test_an_episode_longer_than_max_length_is_refused_before_anything_changes():
     assembler = EpisodeAssembler(2, 5, keys=KEYS)
     first, second = _batches(0, 2, 4, 2, 0.0)

@@ -89,7 +89,7 @@ class EpisodeAssembler:
             raise RuntimeError(f"an episode ran longer than max_length={L}; pass the map's episode limit")
         step = batch.clone(False)
         step.set(MASK_KEY, torch.ones(E, F, dtype=torch.bool, device=device))
-        timeline = torch.cat([self._buffer, self._buffer[:, :F].clone().zero_()], dim=1)
+        timeline = torch.cat([self._buffer, step.clone().zero_()], dim=1)  # F may exceed L
         rows = torch.arange(E, device=device)[:, None]
         timeline[rows, self._cursor[:, None] + frames] = step
         offsets = torch.arange(L, device=device)
