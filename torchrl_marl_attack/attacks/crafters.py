@@ -338,8 +338,9 @@ def _jsma_move(x, x0, alpha, beta, theta, feature_mask, lo: float, hi: float, ma
     the pair and the step (:func:`_move_step`). With ``compile``, each piece is compiled on its own
     (``torch.compile``, once per process and kind of budget). Why not one compiled function: fused whole,
     the pair pass took the feature masks into its D x D loop and JSMA measured about 2x slower without a
-    budget; in three pieces, 0.87-0.91x the time of the pair pass compiled alone with eager work around
-    it (8 to 4096 inputs, with and without an L0 budget), the same bits (tests compare it with eager).
+    budget; in three pieces, 0.84-0.94x the time of the pair pass compiled alone with eager work around
+    it (8 to 4096 inputs, with and without an L0 budget; ``benchmarks/jsma_versus.py``), the same bits
+    (tests compare it with eager).
     """
     global _compiled_move
     if not compile:

@@ -227,9 +227,9 @@ class AnnealedEGreedy(EGreedyModule):
 
     Why: ``EGreedyModule.step(frames)`` runs ``frames`` tensor operations (one per frame), 36 ms per
     collector batch of 1280 frames here (2% of a training run's time), and keeps running them once epsilon
-    has reached its floor. This one runs the same float32 recurrence,
-    ``eps = max(eps_end, eps - (eps_init - eps_end) / annealing_num_steps)``, on numpy float32 scalars
-    (IEEE single, as the tensors) and stops at the floor.
+    has reached its floor. This one runs the same recurrence,
+    ``eps = max(eps_end, eps - (eps_init - eps_end) / annealing_num_steps)``, on 0-d numpy arrays of the
+    tensors' dtypes (IEEE arithmetic, as the tensors) and stops at the floor.
 
     Example:
         >>> from torchrl.data import Categorical
@@ -241,15 +241,15 @@ class AnnealedEGreedy(EGreedyModule):
     """
 
     def step(self, frames: int = 1) -> None:
-        # the decrement as TorchRL computes it (a float32 tensor division), then float32 subtractions
+        # TorchRL's arithmetic on 0-d numpy arrays: the decrement as it computes it, each frame's
+        # max(floor, eps - decrement) in the promoted dtype, stored in eps's own dtype (float32)
         decrement = ((self.eps_init - self.eps_end) / self.annealing_num_steps).cpu().numpy()
-        floor = self.eps_end.cpu().numpy().astype(np.float32)
-        eps = self.eps.cpu().numpy().astype(np.float32)
+        floor, eps = self.eps_end.cpu().numpy(), self.eps.cpu().numpy()
         for _ in range(int(frames)):
-            if eps <= floor:
-                eps = floor
+            if eps <= floor:  # at the floor every further frame gives the floor
+                eps = floor.astype(eps.dtype)
                 break
-            eps = max(floor, np.float32(eps - decrement))
+            eps = np.maximum(floor, eps - decrement).astype(eps.dtype)
         self.eps.data.copy_(torch.as_tensor(eps))
 
 
