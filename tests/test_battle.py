@@ -258,6 +258,18 @@ def test_scripted_ai_chases_its_target_out_of_range_while_in_sight():
     assert b.pos[0, enemy, 0].item() < x  # walking toward it
 
 
+@pytest.mark.parametrize("scripted_allies", [False, True])
+def test_the_scripted_ai_targets_only_for_the_units_it_drives(scripted_allies):
+    # the AI runs for the enemies (and, in a mirror match, the allies) only: an ally that a
+    # policy drives has no AI target, whatever is in range
+    b = Battle("2s3z", batch_size=1, config=BattleConfig(scripted_allies=scripted_allies))
+    enemy = b.n_agents
+    isolate(b, {enemy: (15.0, 16.0), 0: (12.0, 16.0)})
+    b.step(actions(b))
+    assert b.ai_target[0, enemy].item() == 0
+    assert b.ai_target[0, 0].item() == (enemy if scripted_allies else -1)
+
+
 def test_unknown_enemy_ai_is_refused():
     with pytest.raises(ValueError, match="enemy_ai must be one of"):
         BattleConfig(enemy_ai="smart")

@@ -180,6 +180,10 @@ class Battle:
         # The scaling that makes a perfect win return exactly reward_scale_rate.
         enemy_pool = self.max_health[self.n_agents:] + self.max_shield[self.n_agents:]
         self.enemy_pool = enemy_pool
+        # static facts of the map as Python bools, so that feature code branches on
+        # them without reading a tensor (a host sync, and a graph break under compile)
+        self.ally_shield = bool(self.max_shield[: self.n_agents].max() > 0)
+        self.enemy_shield = bool(self.max_shield[self.n_agents:].max() > 0)
         self.max_reward = float(
             enemy_pool.sum() + self.config.reward_death_value * self.n_enemies + self.config.reward_win
         )
@@ -389,8 +393,7 @@ class Battle:
         safe_target = target.clamp(min=0)
         has_target = (target >= 0) & self.alive.gather(1, safe_target)
         t_pos = self.pos.gather(1, safe_target[..., None].expand(-1, -1, 2))
-        t_dist = dist.gather(2, safe_target[..., None]).squeeze(-1)
-        t_reach = self.reach.expand(self.batch_size, -1, -1).gather(2, safe_target[..., None]).squeeze(-1)
+        t_dist, t_reach = self._to_target(dist, safe_target)
         approach = has_target & (t_dist > t_reach)
         towards = (t_pos - self.pos) / t_dist.clamp(min=1e-6)[..., None]
         # walk until just inside reach, so the attack lands despite rounding
@@ -400,16 +403,16 @@ class Battle:
         displacement = displacement * self.alive[..., None]
         self.pos = self._separate(self.pos + displacement)
 
-        # 3. attacks, from the positions after movement
+        # 3. attacks, from the positions after movement; a unit's targets are always
+        # opponents, so only the two [B, side, other side] blocks of distances matter
         dist = self.distances()
-        in_reach = (dist <= self.reach) & self.opponents & self.alive[:, None, :]  # [B, U, U]
-        # a holding unit picks the nearest enemy within reach
-        hold_dist = torch.where(in_reach, dist, torch.inf)
-        nearest_val, nearest = hold_dist.min(-1)
-        hold_target = torch.where(hold & torch.isfinite(nearest_val), nearest, -1)
+        # a holding unit picks the nearest live enemy within reach
+        hold_target = torch.cat([self._nearest_in_reach(dist, slice(0, A), slice(A, None)),
+                                 self._nearest_in_reach(dist, slice(A, None), slice(0, A))], dim=1)
         target = torch.where(hold, hold_target, target)
         safe_target = target.clamp(min=0)
-        target_in_reach = (target >= 0) & in_reach.gather(2, safe_target[..., None]).squeeze(-1)
+        t_dist, t_reach = self._to_target(dist, safe_target)
+        target_in_reach = (target >= 0) & (t_dist <= t_reach) & self.alive.gather(1, safe_target)
         # cooldown: game loops until the weapon is ready, at the start of the step. A
         # weapon that becomes ready within this step's 8 loops fires then, and the
         # next shot is due max_cooldown loops later, so rates of fire are the game's.
@@ -469,6 +472,18 @@ class Battle:
         self.finished = terminated | truncated
         return {"reward": reward, "terminated": terminated, "truncated": truncated, "won": won}
 
+    def _to_target(self, dist: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each unit's distance to ``target`` ([B, U], a unit index) and the distance it can hit it from."""
+        index = target[..., None]
+        return dist.gather(2, index).squeeze(-1), self.reach.expand(self.batch_size, -1, -1).gather(2, index).squeeze(-1)
+
+    def _nearest_in_reach(self, dist: torch.Tensor, rows: slice, opponents: slice) -> torch.Tensor:
+        """For the units ``rows``: the nearest live unit of ``opponents`` within weapon reach, or -1, [B, rows]."""
+        d = dist[:, rows, opponents]
+        in_reach = (d <= self.reach[rows, opponents]) & self.alive[:, None, opponents]
+        nearest_val, nearest = torch.where(in_reach, d, torch.inf).min(-1)
+        return torch.where(torch.isfinite(nearest_val), nearest + opponents.start, -1)
+
     def _separate(self, pos: torch.Tensor) -> torch.Tensor:
         """Pushes overlapping live units apart (half the overlap each), then clips to the field.
 
@@ -496,59 +511,70 @@ class Battle:
     def _orders(self, actions: torch.Tensor, dist: torch.Tensor):
         """Per-unit orders: (target unit or -1 [B, U], move direction [B, U, 2], hold [B, U])."""
         A = self.n_agents
-        ai_target, ai_move, ai_hold = self._scripted_orders(dist)
+        enemy = self._scripted_orders(dist, slice(A, None), slice(0, A))
         if self.config.scripted_allies:
-            return ai_target, ai_move, ai_hold
-        actions = actions.to(self.device).long()
-        attack = actions >= N_ACTIONS_NO_ATTACK
-        ally_target = torch.where(attack, actions - N_ACTIONS_NO_ATTACK + A, -1)
-        is_move = (actions >= MOVE_NORTH) & (actions <= MOVE_WEST)
-        move_index = (actions - MOVE_NORTH).clamp(0, 3)
-        ally_move = self.move_directions[move_index] * is_move[..., None]
-        ally_hold = actions == STOP
-        target = torch.cat([ally_target, ai_target[:, A:]], dim=1)
-        move = torch.cat([ally_move, ai_move[:, A:]], dim=1)
-        hold = torch.cat([ally_hold, ai_hold[:, A:]], dim=1)
+            ally = self._scripted_orders(dist, slice(0, A), slice(A, None))
+            self.ai_target = torch.cat([ally[0], enemy[0]], dim=1)
+        else:
+            actions = actions.to(self.device).long()
+            attack = actions >= N_ACTIONS_NO_ATTACK
+            is_move = (actions >= MOVE_NORTH) & (actions <= MOVE_WEST)
+            move_index = (actions - MOVE_NORTH).clamp(0, 3)
+            ally = (torch.where(attack, actions - N_ACTIONS_NO_ATTACK + A, -1),
+                    self.move_directions[move_index] * is_move[..., None],
+                    actions == STOP)
+            # allies that the AI does not drive keep ai_target -1
+            self.ai_target = torch.cat([self.ai_target[:, :A], enemy[0]], dim=1)
+        target, move, hold = (torch.cat(pair, dim=1) for pair in zip(ally, enemy))
         return target, move, hold
 
-    def _scripted_orders(self, dist: torch.Tensor):
-        """The built-in AI for every unit: move toward the other side, attack, chase.
+    def _scripted_orders(self, dist: torch.Tensor, rows: slice, opponents: slice):
+        """The built-in AI of the units ``rows`` (one side) against ``opponents`` (the other).
 
         Attacks the weakest (``"focus"``) or nearest (``"nearest"``) opponent within
         shooting range; with none in range chases its last target while it lives and
         stays in sight, else walks toward the nearest live opponent. ``"sticky"``
         keeps the last target even when another opponent is in range.
+
+        Works on the [B, rows, opponents] block of the distances only (a quarter of the
+        pairs): a unit's own side never enters its choice. Returns (target as a unit
+        index or -1, move direction, hold) of the rows.
         """
         cfg = self.config
-        live_opponent = self.opponents & self.alive[:, None, :]  # [B, U, U]
+        first = opponents.start
+        d = dist[:, rows, opponents]
+        alive = self.alive[:, rows]
+        opponent_alive = self.alive[:, None, opponents]
         # acquire within the range an agent's attack action has, so that the AI
         # and the agents engage on equal terms
-        acquirable = live_opponent & (dist <= cfg.shoot_range)
+        acquirable = opponent_alive & (d <= cfg.shoot_range)
         if cfg.enemy_ai == "focus":  # the weakest (health + shield) in range, the nearer on a tie
-            score = (self.health + self.shield)[:, None, :] + 1e-3 * dist
+            score = (self.health + self.shield)[:, None, opponents] + 1e-3 * d
         else:
-            score = dist
+            score = d
         best_val, best = torch.where(acquirable, score, torch.inf).min(-1)
-        target = torch.where(torch.isfinite(best_val), best, -1)
+        target = torch.where(torch.isfinite(best_val), best + first, -1)
         # an attack order persists: a live target still in sight is chased when nobody
-        # is in range ("focus", "nearest"), or kept whatever else is in range ("sticky")
-        visible = live_opponent & (dist < cfg.sight_range)
-        current = self.ai_target
-        keep = (current >= 0) & visible.gather(2, current.clamp(min=0)[..., None]).squeeze(-1)
+        # is in range ("focus", "nearest"), or kept whatever else is in range ("sticky");
+        # the AI's targets are always opponents (or -1)
+        current = self.ai_target[:, rows]
+        held = (current - first).clamp(min=0)[..., None]
+        keep = (current >= 0) & self.alive[:, opponents].gather(1, held.squeeze(-1)) \
+            & (d.gather(2, held).squeeze(-1) < cfg.sight_range)
         if cfg.enemy_ai != "sticky":
             keep = keep & (target < 0)
         target = torch.where(keep, current, target)
-        target = torch.where(self.alive, target, -1)
-        self.ai_target = target
+        target = torch.where(alive, target, -1)
         # with nobody in sight, walk toward the nearest live opponent (the game's AI
         # knows where the other side is); this also ends battles of survivors
-        hunt_val, hunt = torch.where(self.opponents & self.alive[:, None, :], dist, torch.inf).min(-1)
-        goal = self.pos.gather(1, hunt[..., None].expand(-1, -1, 2))
-        to_goal = goal - self.pos
+        hunt_val, hunt = torch.where(opponent_alive, d, torch.inf).min(-1)
+        pos = self.pos[:, rows]
+        goal = self.pos.gather(1, (hunt + first)[..., None].expand(-1, -1, 2))
+        to_goal = goal - pos
         goal_dist = to_goal.norm(dim=-1, keepdim=True)
-        walking = (target < 0) & torch.isfinite(hunt_val) & self.alive
+        walking = (target < 0) & torch.isfinite(hunt_val) & alive
         # unit direction, shortened on the last stretch so that units stop at the goal
-        move = torch.where(walking[..., None], to_goal / torch.maximum(goal_dist, self.step_length[:, None]), 0.0)
+        move = torch.where(walking[..., None], to_goal / torch.maximum(goal_dist, self.step_length[rows, None]), 0.0)
         hold = (target < 0) & ~walking
         return target, move, hold
 

@@ -61,8 +61,8 @@ class ObservationLayout:
     def for_battle(cls, battle: Battle, last_action: bool = True, agent_id: bool = True) -> "ObservationLayout":
         m = battle.map
         types = m.unit_types if len(m.unit_types) > 1 else ()
-        ally_shield = battle.max_shield[: battle.n_agents].max() > 0
-        enemy_shield = battle.max_shield[battle.n_agents :].max() > 0
+        ally_shield = battle.ally_shield
+        enemy_shield = battle.enemy_shield
         names: list[str] = []
         cont: list[bool] = []
 
@@ -130,8 +130,7 @@ def observe(
     alive_a = alive[:, :A]
     hp = battle.health / battle.max_health
     sh = battle.shield / battle.max_shield.clamp(min=1e-6)
-    ally_shield = bool(battle.max_shield[:A].max() > 0)
-    enemy_shield = bool(battle.max_shield[A:].max() > 0)
+    ally_shield, enemy_shield = battle.ally_shield, battle.enemy_shield
     T = len(battle.map.unit_types) if len(battle.map.unit_types) > 1 else 0
     fe, fa, fo = 5 + enemy_shield + T, 5 + ally_shield + T, 1 + ally_shield + T
     base = 4 + E * fe + (A - 1) * fa + fo
@@ -207,8 +206,8 @@ def state_size(battle: Battle) -> int:
     """Length of the global state vector (120 for 2s3z)."""
     A, E = battle.n_agents, battle.n_enemies
     n_types = len(battle.map.unit_types) if len(battle.map.unit_types) > 1 else 0
-    ally_shield = int(battle.max_shield[:A].max() > 0)
-    enemy_shield = int(battle.max_shield[A:].max() > 0)
+    ally_shield = int(battle.ally_shield)
+    enemy_shield = int(battle.enemy_shield)
     return A * (4 + ally_shield + n_types) + E * (3 + enemy_shield + n_types) + A * battle.n_actions
 
 
@@ -227,9 +226,9 @@ def global_state(battle: Battle) -> torch.Tensor:
     alive = battle.alive[..., None].float()
     ally = [hp[:, :A, None], cd[:, :A, None], rel[:, :A]]
     enemy = [hp[:, A:, None], rel[:, A:]]
-    if battle.max_shield[:A].max() > 0:
+    if battle.ally_shield:
         ally.append(sh[:, :A, None])
-    if battle.max_shield[A:].max() > 0:
+    if battle.enemy_shield:
         enemy.append(sh[:, A:, None])
     t_a, t_e = _type_one_hot(battle, slice(0, A)), _type_one_hot(battle, slice(A, None))
     if t_a is not None:
