@@ -6,8 +6,10 @@
 Prints, at the battle's pair shape (4096 battles x 10 x 10 units, float32, one thread):
 
 1. the cost of the kinds of op the step is made of: a contiguous add, a broadcast ``alive_i & alive_j``,
-   ``torch.where`` with a scalar, ``float * bool``, ``min(-1)`` over 10 units, a strided
-   [side, other side] block (median ms of 30 calls);
+   ``torch.where`` with a scalar (its loop is not vectorised: a random mask costs several times an
+   all-true one), ``float * bool``, ``min(-1)`` over 10 units, a strided [side, other side] block,
+   and the same in a unit-major layout ([U, U, B], battles innermost) with the transposing copy it
+   needs (median ms of 30 calls);
 2. rounding: the share of float32 ``torch.sqrt`` results that differ from the correctly rounded ones
    (the float64 root rounded to float32), and with ``--compile`` whether inductor's sqrt and sum give
    eager's bits;
@@ -45,16 +47,24 @@ def op_costs(batch: int = 4096, units: int = 10) -> dict[str, float]:
     m = d > 5
     alive = torch.rand(batch, units, generator=g) > 0.2
     half = units // 2
+    alive_t = alive.t().contiguous()
+    d_t = d.permute(1, 2, 0).contiguous()
     return {
         "add, contiguous": _median_ms(lambda: d + e),
         "bool & bool, contiguous": _median_ms(lambda: m & m),
         "alive_i & alive_j (broadcast)": _median_ms(lambda: alive[:, :, None] & alive[:, None, :]),
         "float <= scalar": _median_ms(lambda: d <= 6.0),
-        "torch.where(mask, x, 0.0)": _median_ms(lambda: torch.where(m, d, 0.0)),
+        "torch.where(random mask, x, 0.0)": _median_ms(lambda: torch.where(m, d, 0.0)),
+        "torch.where(all-true mask, x, 0.0)": _median_ms(lambda: torch.where(d >= 0, d, 0.0)),
         "float * bool": _median_ms(lambda: d * m),
         "min(-1) over the units": _median_ms(lambda: d.min(-1)),
         "sum(-1) over the units": _median_ms(lambda: d.sum(-1)),
         "[side, other side] block <= scalar": _median_ms(lambda: d[:, :half, half:] <= 6.0),
+        "unit-major [U, U, B]: alive_i & alive_j": _median_ms(lambda: alive_t[:, None] & alive_t[None]),
+        "unit-major [U, U, B]: min(1) over the units": _median_ms(lambda: d_t.min(1)),
+        "unit-major [U, U, B]: amin(1) over the units": _median_ms(lambda: d_t.amin(1)),
+        "transposing copy [U, U, B] -> [B, U, U]": _median_ms(lambda: d_t.permute(2, 0, 1).contiguous()),
+        "[U, B] add (one op of a per-unit step)": _median_ms(lambda: alive_t.float() + alive_t.float()),
     }
 
 
@@ -105,7 +115,7 @@ def main(argv=None) -> int:
           f"{args.threads} thread(s)")
     print("1. ms per call at [4096, 10, 10] float32:")
     for name, ms in op_costs().items():
-        print(f"   {name:40s} {ms:7.3f}")
+        print(f"   {name:48s} {ms:7.3f}")
     print(f"2. eager float32 sqrt not correctly rounded: {100 * sqrt_rounding():.1f}% of inputs")
     print("3. summation over 10 units:")
     for name, value in summation_order().items():
