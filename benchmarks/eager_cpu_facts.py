@@ -14,8 +14,8 @@ Prints, at the battle's pair shape (4096 battles x 10 x 10 units, float32, one t
    (the float64 root rounded to float32), and with ``--compile`` whether inductor's sqrt and sum give
    eager's bits;
 3. summation order: whether a sum over the innermost dimension of 10 equals the same sum over an outer
-   dimension (sequential), and whether "the elements past the last full 8-lane vector first, then
-   the lanes in order" reproduces it.
+   dimension (sequential), whether "the elements past the last full 8-lane vector first, then
+   the lanes in order" reproduces it, and for which numbers of units (2..47) it does.
 
 These decide what a faster step may change: a battle-last layout ([U, U, B]) turns the innermost
 sums of ``Battle._separate`` into outer ones, and a compiled step rounds its square roots otherwise.
@@ -74,28 +74,41 @@ def sqrt_rounding(n: int = 1_000_000) -> float:
     return (x.sqrt() != x.double().sqrt().float()).float().mean().item()
 
 
-def summation_order(rows: int = 40960, units: int = 10) -> dict[str, bool]:
+def _emulated_inner_sum(x: torch.Tensor, lanes: int = 8) -> torch.Tensor:
+    """x [rows, n] summed in the order this script checks: the tail past the last full vector, then the lanes."""
+    rows, units = x.shape
+    full = units // lanes * lanes
+    total = torch.zeros(rows)
+    if not full:
+        return total
+    vector = [x[:, k].clone() for k in range(lanes)]
+    for start in range(lanes, full, lanes):
+        vector = [v + x[:, start + k] for k, v in enumerate(vector)]
+    for k in range(full, units):
+        total = total + x[:, k]
+    for v in vector:
+        total = total + v
+    return total
+
+
+def summation_order(rows: int = 40960, units: int = 10) -> dict[str, object]:
     g = torch.Generator().manual_seed(0)
-    x = torch.randn(rows, units, generator=g) * torch.rand(rows, units, generator=g).pow(4) * 100
+
+    def sample(n):
+        return torch.randn(rows, n, generator=g) * torch.rand(rows, n, generator=g).pow(4) * 100
+
+    x = sample(units)
     inner = x.sum(-1)
     outer = x.t().contiguous().sum(0)
     sequential = torch.zeros(rows)
     for k in range(units):
         sequential = sequential + x[:, k]
-    lanes = 8
-    full = units // lanes * lanes
-    emulated = torch.zeros(rows)
-    if full:
-        vector = [x[:, k].clone() for k in range(lanes)]
-        for start in range(lanes, full, lanes):
-            vector = [v + x[:, start + k] for k, v in enumerate(vector)]
-        for k in range(full, units):
-            emulated = emulated + x[:, k]
-        for v in vector:
-            emulated = emulated + v
+    holds = [n for n in range(2, 48) if torch.equal((v := sample(n)).sum(-1), _emulated_inner_sum(v))]
     return {"inner sum == outer sum": torch.equal(inner, outer),
             "outer sum == sequential": torch.equal(outer, sequential),
-            "inner sum == tail first, then lanes in order": bool(full) and torch.equal(inner, emulated)}
+            "inner sum == tail first, then 8 lanes in order": torch.equal(inner, _emulated_inner_sum(x)),
+            "that order holds for n in": f"{holds[0]}..{holds[-1]}" + ("" if holds == list(range(holds[0], holds[-1] + 1))
+                                                                       else f" (not contiguous: {holds})") if holds else "none"}
 
 
 def compiled_bits() -> dict[str, bool]:
