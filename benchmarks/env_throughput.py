@@ -26,6 +26,10 @@ Run from the repository root (about 20 s with the defaults on an idle 2-core CPU
     .venv/bin/python benchmarks/env_throughput.py --num-envs 4096 --repeat 5  # median of 5 windows
     .venv/bin/python benchmarks/env_throughput.py --device cuda --num-envs 4096 32768 --threads 1
     .venv/bin/python benchmarks/env_throughput.py --baseline smax --num-envs 1024 4096 --threads 1  # ratio to SMAX
+    .venv/bin/python benchmarks/env_throughput.py --battle eager compiled --baseline smax --num-envs 1024 4096 --threads 1
+
+``--battle compiled`` builds the envs with ``compile_battle=True`` (the battle's rules through
+``torch.compile``, bit for bit the same trajectories); its compilation runs before the warm-up, untimed.
 """
 
 from __future__ import annotations
@@ -119,6 +123,8 @@ def bench_one(env, threads: int, seconds: float, warmup: int, min_steps: int, se
     td = env.reset()
     if stagger:
         _stagger(env, generator)
+    if env.battle.compiled:  # compile (and settle any recompilation) before the calibrated warm-up
+        td, *_ = _run_steps(env, td, 3, generator)
     # warm-up (also the calibration of the step count)
     td, warm_s, _, _, _ = _run_steps(env, td, warmup, generator)
     per_step = max(warm_s / max(warmup, 1), 1e-6)
@@ -138,6 +144,7 @@ def bench_one(env, threads: int, seconds: float, warmup: int, min_steps: int, se
         "threads": threads,
         "device": str(env.device),
         "validate_actions": env.validate_actions,
+        "battle": "compiled" if env.battle.compiled else "eager",
         "stagger": stagger,
         "n_agents": env.n_agents,
         "steps": n_steps,
@@ -164,6 +171,7 @@ def _fmt(x: float) -> str:
 
 def print_table(rows: list[dict]) -> None:
     cols = [
+        ("battle", "battle", str),
         ("num_envs", "num_envs", str),
         ("threads", "thr", str),
         ("steps", "steps", str),
@@ -203,6 +211,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-stagger", action="store_true",
                         help="start every battle at step 0 (a short window then sees few or no resets)")
     parser.add_argument("--json", action="store_true", help="print one JSON object per configuration per line")
+    parser.add_argument("--battle", nargs="+", choices=["eager", "compiled"], default=["eager"],
+                        help="the battle's rules eager (default) and/or through torch.compile (compile_battle=True)")
     parser.add_argument("--baseline", choices=["smax"], default=None,
                         help="also time JaxMARL's SMAX on the same map and battle counts, in the same run "
                              "(benchmarks/smax_baseline.py in a subprocess, one XLA thread), and print the ratio")
@@ -214,15 +224,16 @@ def main(argv=None) -> int:
 
     rows = []
     for num_envs in args.num_envs:
-        env = tma.make_env(args.map, num_envs=num_envs, device=args.device, seed=args.seed,
-                           validate_actions=not args.no_validate)
-        for threads in args.threads:
-            row = bench_one(env, threads, args.seconds, args.warmup, args.min_steps, args.seed,
-                            stagger=not args.no_stagger, repeat=args.repeat)
-            rows.append(row)
-            if args.json:
-                print(json.dumps(row), flush=True)
-        env.close()
+        for battle in args.battle:
+            env = tma.make_env(args.map, num_envs=num_envs, device=args.device, seed=args.seed,
+                               validate_actions=not args.no_validate, compile_battle=battle == "compiled")
+            for threads in args.threads:
+                row = bench_one(env, threads, args.seconds, args.warmup, args.min_steps, args.seed,
+                                stagger=not args.no_stagger, repeat=args.repeat)
+                rows.append(row)
+                if args.json:
+                    print(json.dumps(row), flush=True)
+            env.close()
     if not args.json:
         r0 = rows[0]
         print(f"map {r0['map']} ({r0['n_agents']} agents), device {r0['device']}, "
@@ -253,16 +264,17 @@ def smax_ratio(args, rows: list[dict]) -> int:
                                                        if line.startswith("{")))}
     print(f"\nagainst JaxMARL SMAX ({args.map}, jitted step in lax.scan, random legal actions inside jit, "
           f"one XLA thread; ours with torch threads=1), measured in this run:")
-    print("| battles | ours env-steps/s | SMAX env-steps/s | ours / SMAX |")
-    print("|---|---|---|---|")
+    print("| battles | our battle | ours env-steps/s | SMAX env-steps/s | ours / SMAX |")
+    print("|---|---|---|---|---|")
     for n in args.num_envs:
-        ours = [r for r in rows if r["num_envs"] == n and r["threads"] == 1]
-        if not ours or n not in smax:
-            continue
-        o, b = ours[0]["env_steps_per_s"], smax[n]["env_steps_per_s"]
-        print(f"| {n} | {o:,.0f} | {b:,.0f} | {o / b:.2f}x |")
-        if args.json:
-            print(json.dumps({"num_envs": n, "ours": o, "smax": b, "ratio": o / b, "jax": smax[n]["jax"]}))
+        for ours in (r for r in rows if r["num_envs"] == n and r["threads"] == 1):
+            if n not in smax:
+                continue
+            o, b = ours["env_steps_per_s"], smax[n]["env_steps_per_s"]
+            print(f"| {n} | {ours['battle']} | {o:,.0f} | {b:,.0f} | {o / b:.2f}x |")
+            if args.json:
+                print(json.dumps({"num_envs": n, "battle": ours["battle"], "ours": o, "smax": b, "ratio": o / b,
+                                  "jax": smax[n]["jax"]}))
     return 0
 
 

@@ -273,3 +273,59 @@ def test_the_scripted_ai_targets_only_for_the_units_it_drives(scripted_allies):
 def test_unknown_enemy_ai_is_refused():
     with pytest.raises(ValueError, match="enemy_ai must be one of"):
         BattleConfig(enemy_ai="smart")
+
+
+# ---------------------------------------------------------------- the unit-major step's helpers
+# Each must give torch's own result bit for bit: the battle's trajectories depend on it.
+
+def _bits(t: torch.Tensor) -> torch.Tensor:
+    return t.contiguous().view(torch.int32) if t.dtype == torch.float32 else t
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_bit_mask_selections_equal_torch_where_and_mask_products(seed):
+    from torchrl_marl_attack.envs.battle import _times_mask, _where
+
+    g = torch.Generator().manual_seed(seed)
+    a = torch.randn(10, 10, 128, generator=g).mul_(5).masked_fill_(torch.rand(10, 10, 128, generator=g) < 0.1, -0.0)
+    b = torch.randn(10, 10, 128, generator=g)
+    cond = torch.rand(10, 10, 128, generator=g) < 0.4
+    row = cond[:1]  # broadcast
+    longs = torch.randint(-1, 10, (10, 128 * 10), generator=g)
+    cases = [(cond, a, b), (cond, a, 0.0), (cond, 0.0, b), (cond, a, torch.inf), (row, a, -0.0), (row, 2.5, b),
+             (cond[0], longs[:, :128], -1), (cond[0], -1, longs[:, :128]), (cond[0], longs[:, :128], 0)]
+    for c, x, y in cases:
+        ours, theirs = _where(c, x, y), torch.where(c, x, y)
+        assert ours.dtype == theirs.dtype and ours.shape == theirs.shape
+        assert torch.equal(_bits(ours), _bits(theirs)), (c.shape, type(x), type(y))
+    for m in (cond, row):
+        assert torch.equal(_bits(_times_mask(a, m)), _bits(a * m))  # zeros keep the sign, as a product's
+
+
+def test_first_min_and_the_sum_over_units_equal_torch_min_and_sum():
+    from torchrl_marl_attack.envs.battle import _first_min, _sum_over_units
+
+    g = torch.Generator().manual_seed(0)
+    for units in (3, 5, 6, 10, 16, 17, 40):
+        # few distinct values, so that ties are common; infinities as the battle's "nobody"
+        values = torch.randint(0, 4, (units, units, 300), generator=g).float()
+        values[torch.rand(values.shape, generator=g) < 0.2] = torch.inf
+        low, first = _first_min(values)
+        expected = values.min(1)
+        assert torch.equal(low, expected.values) and torch.equal(first, expected.indices)
+        t = torch.randn(units, units, 300, generator=g) * torch.rand(units, units, 300, generator=g).pow(4) * 100
+        assert torch.equal(_bits(_sum_over_units(t)), _bits(t.permute(2, 0, 1).contiguous().sum(2).t()))
+
+
+@pytest.mark.parametrize("map_name, options", [("2s3z", {}), ("3m", {"enemy_ai": "focus", "scripted_allies": True})])
+def test_the_compiled_battle_replays_the_eager_one_bit_for_bit(map_name, options):
+    import torchrl_marl_attack as tma
+    from torchrl_marl_attack.envs.digest import trajectory_digest
+    from torchrl_marl_attack.modules import RandomLegalPolicy
+
+    def digest(**more):
+        env = tma.make_env(map_name, num_envs=24, seed=0, stream="eval", **options, **more)
+        assert env.battle.compiled == bool(more)
+        return trajectory_digest(env, RandomLegalPolicy(seed=0), steps=130)  # resets included
+
+    assert digest(compile_battle=True) == digest()

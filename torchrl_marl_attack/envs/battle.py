@@ -34,10 +34,12 @@ The README ("The scripted enemy") measures what each does to a trained team.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
+from torchrl_marl_attack.envs.eager_ops import eager_norm, eager_sqrt
 from torchrl_marl_attack.envs.maps import MapSpec, get_map
 from torchrl_marl_attack.envs.units import get_unit_type
 
@@ -103,6 +105,12 @@ class Battle:
         device: torch device of every tensor.
         config: SMAC's constants, see :class:`BattleConfig`.
         seed: seed of the battle's own random generator (start positions only).
+        compile: run the rules of :meth:`step` through ``torch.compile`` (inductor).
+            The same trajectories bit for bit (the square roots and norms stay eager's
+            kernels, :mod:`~torchrl_marl_attack.envs.eager_ops`; ``tests/test_battle.py``
+            compares a compiled and an eager rollout), 1.7-4x faster steps on the CPU
+            (``python benchmarks/env_throughput.py --compile-battle``); the first step of each
+            batch size compiles first (tens of seconds on 2 cores). Default False.
 
     Example:
         >>> import torch
@@ -131,9 +139,12 @@ class Battle:
         device: torch.device | str = "cpu",
         config: BattleConfig | None = None,
         seed: int | None = None,
+        compile: bool = False,
     ):
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size (num_envs) must be an integer >= 1, got {batch_size!r}")
+        if not isinstance(compile, bool):
+            raise ValueError(f"compile must be True or False, got {compile!r}")
         self.map = get_map(map_name)
         self.config = config or BattleConfig()
         bad = [a for a in self.config.absent_agents if not 0 <= a < self.map.n_agents]
@@ -194,6 +205,9 @@ class Battle:
         ).reshape(A, A - 1)
         self.spawn_centres = self._spawn_layout()
         self._allocate_state()
+        self.compiled = compile
+        # the rules of one step; compiled per Battle, so that its guards see one batch size
+        self._rules = torch.compile(self._advance) if compile else self._advance
 
     # ------------------------------------------------------------------ set-up
     def seed(self, seed: int) -> None:
@@ -385,78 +399,95 @@ class Battle:
         """
         if validate:
             self.check_actions(actions)
+        return self._rules(actions)
+
+    def _advance(self, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The rules of one step (see :meth:`step`), on actions already checked."""
         A = self.n_agents
-        dist = self.distances()
-        target, move_dir, hold = self._orders(actions, dist)
+        # Unit-major: every tensor of the step is [U, ..., B], the battles innermost, and the
+        # state is transposed back at the end. Why: torch's CPU loops run along the innermost
+        # dimension; with the battles outermost every broadcast against a unit table, every
+        # [side, other side] block and every reduction over units ran loops of 5-10 elements
+        # (`python benchmarks/eager_cpu_facts.py`). Each value is computed by the same
+        # elementwise expression as before, so the results are bit for bit the same.
+        x, y = self.pos[..., 0].t().contiguous(), self.pos[..., 1].t().contiguous()  # [U, B]
+        alive = self.alive.t().contiguous()
+        health, shield = self.health.t().contiguous(), self.shield.t().contiguous()
+        cooldown, since_damaged = self.cooldown.t().contiguous(), self.since_damaged.t().contiguous()
+        dist = _unit_major_distances(x, y)  # [U, U, B]
+        target, move_x, move_y, hold = self._orders(actions, dist, x, y, alive, health, shield)
 
         # 2. movement (simultaneous, from the positions at the start of the step)
         safe_target = target.clamp(min=0)
-        has_target = (target >= 0) & self.alive.gather(1, safe_target)
-        t_pos = self.pos.gather(1, safe_target[..., None].expand(-1, -1, 2))
+        has_target = (target >= 0) & alive.gather(0, safe_target)
         t_dist, t_reach = self._to_target(dist, safe_target)
         approach = has_target & (t_dist > t_reach)
-        towards = (t_pos - self.pos) / t_dist.clamp(min=1e-6)[..., None]
         # walk until just inside reach, so the attack lands despite rounding
-        approach_len = torch.minimum(self.step_length, t_dist - t_reach + _REACH_SLACK).clamp(min=0)
-        displacement = torch.where(approach[..., None], towards * approach_len[..., None], 0.0)
-        displacement = displacement + move_dir * self.step_length[:, None]
-        displacement = displacement * self.alive[..., None]
-        self.pos = self._separate(self.pos + displacement)
+        approach_len = torch.minimum(self.step_length[:, None], t_dist - t_reach + _REACH_SLACK).clamp(min=0)
+        step_length, gap = self.step_length[:, None], t_dist.clamp(min=1e-6)
+        new_x, new_y = (
+            coord + _times_mask(_where(approach, (coord.gather(0, safe_target) - coord) / gap * approach_len, 0.0)
+                                + move * step_length, alive)
+            for coord, move in ((x, move_x), (y, move_y)))
+        x, y = self._separate(new_x, new_y, alive)
 
         # 3. attacks, from the positions after movement; a unit's targets are always
-        # opponents, so only the two [B, side, other side] blocks of distances matter
-        dist = self.distances()
+        # opponents, so only the two [side, other side] blocks of distances matter
+        dist = _unit_major_distances(x, y)
         # a holding unit picks the nearest live enemy within reach
-        hold_target = torch.cat([self._nearest_in_reach(dist, slice(0, A), slice(A, None)),
-                                 self._nearest_in_reach(dist, slice(A, None), slice(0, A))], dim=1)
-        target = torch.where(hold, hold_target, target)
+        hold_target = torch.cat([self._nearest_in_reach(dist, alive, slice(0, A), slice(A, None)),
+                                 self._nearest_in_reach(dist, alive, slice(A, None), slice(0, A))])
+        target = _where(hold, hold_target, target)
         safe_target = target.clamp(min=0)
         t_dist, t_reach = self._to_target(dist, safe_target)
-        target_in_reach = (target >= 0) & (t_dist <= t_reach) & self.alive.gather(1, safe_target)
+        target_in_reach = (target >= 0) & (t_dist <= t_reach) & alive.gather(0, safe_target)
         # cooldown: game loops until the weapon is ready, at the start of the step. A
         # weapon that becomes ready within this step's 8 loops fires then, and the
         # next shot is due max_cooldown loops later, so rates of fire are the game's.
-        fire = self.alive & target_in_reach & (self.cooldown < GAME_LOOPS_PER_STEP)
-        self.cooldown = torch.where(
-            fire,
-            self.cooldown + self.max_cooldown - GAME_LOOPS_PER_STEP,
-            (self.cooldown - GAME_LOOPS_PER_STEP).clamp(min=0),
-        )
-        self.fired_at = torch.where(fire, target, -1)
+        fire = alive & target_in_reach & (cooldown < GAME_LOOPS_PER_STEP)
+        cooldown = _where(fire, cooldown + self.max_cooldown[:, None] - GAME_LOOPS_PER_STEP,
+                          (cooldown - GAME_LOOPS_PER_STEP).clamp(min=0))
+        fired_at = _where(fire, target, -1)
 
         # 4. damage: shields first, armor per hit on hit points
-        per_hit = self.hit_damage + self.bonus_vs_armored * self.armored[safe_target]
-        raw = torch.where(fire, self.hits * per_hit, 0.0)
-        hits = torch.where(fire, self.hits, 0.0)
-        incoming = torch.zeros_like(self.health).scatter_add_(1, safe_target, raw)
-        incoming_hits = torch.zeros_like(self.health).scatter_add_(1, safe_target, hits)
-        absorbed = torch.minimum(self.shield, incoming)
+        hits_per_attack = self.hits[:, None]
+        per_hit = self.hit_damage[:, None] + self.bonus_vs_armored[:, None] * self.armored[safe_target]
+        raw = _where(fire, hits_per_attack * per_hit, 0.0)
+        hits = _where(fire, hits_per_attack.expand_as(raw), 0.0)
+        incoming = torch.zeros_like(health).scatter_add_(0, safe_target, raw)
+        incoming_hits = torch.zeros_like(health).scatter_add_(0, safe_target, hits)
+        absorbed = torch.minimum(shield, incoming)
         through = incoming - absorbed
         # hits that reach hit points, each reduced by armor (exact for one attacker)
         hits_through = torch.ceil(incoming_hits * through / incoming.clamp(min=1e-6) - 1e-4).clamp(min=0)
-        health_loss = torch.minimum((through - self.armor * hits_through).clamp(min=0), self.health)
-        self.shield = self.shield - absorbed
-        self.health = self.health - health_loss
+        health_loss = torch.minimum((through - self.armor[:, None] * hits_through).clamp(min=0), health)
+        shield = shield - absorbed
+        health = health - health_loss
         damaged = incoming > 0
 
         # 5. deaths, shield regeneration
-        died = self.alive & (self.health <= 0)
-        self.alive = self.alive & ~died
-        self.health = torch.where(self.alive, self.health, 0.0)
-        self.shield = torch.where(self.alive, self.shield, 0.0)
-        self.cooldown = torch.where(self.alive, self.cooldown, 0.0)
-        self.since_damaged = torch.where(damaged, 0.0, self.since_damaged + 1)
-        regen = self.alive & (self.since_damaged >= self.shield_regen_delay)
-        self.shield = torch.where(regen, torch.minimum(self.shield + self.shield_regen, self.max_shield), self.shield)
+        died = alive & (health <= 0)
+        alive = alive & ~died
+        health, shield, cooldown = (_where(alive, v, 0.0) for v in (health, shield, cooldown))
+        since_damaged = _where(damaged, 0.0, since_damaged + 1)
+        regen = alive & (since_damaged >= self.shield_regen_delay[:, None])
+        shield = _where(regen, torch.minimum(shield + self.shield_regen[:, None], self.max_shield[:, None]), shield)
+
+        # the battle-major state again
+        self.pos = torch.stack([x.t(), y.t()], -1)
+        self.alive = alive.t().contiguous()
+        self.health, self.shield = health.t().contiguous(), shield.t().contiguous()
+        self.cooldown, self.since_damaged = cooldown.t().contiguous(), since_damaged.t().contiguous()
+        self.fired_at = fired_at.t().contiguous()
 
         # reward: damage to enemies counted up to each enemy's pool, so that
         # regenerated shields cannot push a perfect win above reward_scale_rate
         before = self.enemy_damage_taken.clamp(max=self.enemy_pool)
-        self.enemy_damage_taken = self.enemy_damage_taken + (absorbed + health_loss)[:, A:]
+        self.enemy_damage_taken = self.enemy_damage_taken + (absorbed + health_loss)[A:].t()
         dealt = (self.enemy_damage_taken.clamp(max=self.enemy_pool) - before).sum(-1)
-        kills = died[:, A:].sum(-1)
-        allies_alive = self.alive[:, :A].any(-1)
-        enemies_alive = self.alive[:, A:].any(-1)
+        kills = died[A:].sum(0)
+        allies_alive = alive[:A].any(0)
+        enemies_alive = alive[A:].any(0)
         won = allies_alive & ~enemies_alive
         cfg = self.config
         reward = dealt + cfg.reward_death_value * kills + cfg.reward_win * won
@@ -473,62 +504,59 @@ class Battle:
         return {"reward": reward, "terminated": terminated, "truncated": truncated, "won": won}
 
     def _to_target(self, dist: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Each unit's distance to ``target`` ([B, U], a unit index) and the distance it can hit it from."""
-        index = target[..., None]
-        return dist.gather(2, index).squeeze(-1), self.reach.expand(self.batch_size, -1, -1).gather(2, index).squeeze(-1)
+        """Each unit's distance to ``target`` ([U, B], a unit index) and the distance it can hit it from."""
+        return dist.gather(1, target[:, None]).squeeze(1), self.reach.gather(1, target)
 
-    def _nearest_in_reach(self, dist: torch.Tensor, rows: slice, opponents: slice) -> torch.Tensor:
-        """For the units ``rows``: the nearest live unit of ``opponents`` within weapon reach, or -1, [B, rows]."""
-        d = dist[:, rows, opponents]
-        in_reach = (d <= self.reach[rows, opponents]) & self.alive[:, None, opponents]
-        nearest_val, nearest = torch.where(in_reach, d, torch.inf).min(-1)
-        return torch.where(torch.isfinite(nearest_val), nearest + opponents.start, -1)
+    def _nearest_in_reach(self, dist: torch.Tensor, alive: torch.Tensor, rows: slice, opponents: slice) -> torch.Tensor:
+        """For the units ``rows``: the nearest live unit of ``opponents`` within weapon reach, or -1, [rows, B]."""
+        d = dist[rows, opponents]
+        in_reach = (d <= self.reach[rows, opponents, None]) & alive[None, opponents]
+        nearest_val, nearest = _first_min(_where(in_reach, d, torch.inf))
+        return _where(torch.isfinite(nearest_val), nearest + opponents.start, -1)
 
-    def _separate(self, pos: torch.Tensor) -> torch.Tensor:
+    def _separate(self, x: torch.Tensor, y: torch.Tensor, alive: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pushes overlapping live units apart (half the overlap each), then clips to the field.
 
         StarCraft units collide; one relaxation pass per step keeps them from
         stacking on one spot, which would otherwise concentrate fire unnaturally.
-        Works on x and y planes to avoid [B, U, U, 2] temporaries.
+        Unit-major x and y planes [U, B] in and out.
         """
-        x, y = pos[..., 0], pos[..., 1]
-        dx = x[:, :, None] - x[:, None, :]  # from j to i
-        dy = y[:, :, None] - y[:, None, :]
-        dist = (dx * dx + dy * dy).sqrt()
-        both_alive = self.alive[:, :, None] & self.alive[:, None, :]
-        overlap = ((self._min_gap - dist).clamp(min=0) * both_alive).masked_fill(self._eye, 0.0)
+        dx = x[:, None] - x[None]  # [U, U, B], from j to i
+        dy = y[:, None] - y[None]
+        dist = _sqrt(dx * dx + dy * dy)
+        both_alive = alive[:, None] & alive[None]
+        overlap = _where(self._eye[..., None], 0.0, _times_mask((self._min_gap[..., None] - dist).clamp(min=0), both_alive))
         apart = dist > 1e-6
-        weight = torch.where(apart, overlap / dist.clamp(min=1e-6), 0.0)
-        push_x, push_y = (weight * dx).sum(2), (weight * dy).sum(2)
-        tied = overlap * ~apart
-        if bool(tied.any()):  # units on the very same spot separate along a fixed direction
-            tie = (tied[..., None] * self._tie_direction).sum(2)
-            push_x, push_y = push_x + tie[..., 0], push_y + tie[..., 1]
-        pos = pos + 0.5 * torch.stack([push_x, push_y], -1)
-        return torch.minimum(torch.maximum(pos, torch.zeros_like(self.field_size)), self.field_size)
+        weight = _where(apart, overlap / dist.clamp(min=1e-6), 0.0)
+        push_x, push_y = _sum_over_units(weight * dx), _sum_over_units(weight * dy)
+        tied = _times_mask(overlap, ~apart)
+        # units on the very same spot separate along a fixed direction
+        push_x, push_y = _tie_push(tied, self._tie_direction, push_x, push_y)
+        zero = torch.zeros_like(self.field_size)
+        return tuple(torch.minimum(torch.maximum(coord + 0.5 * push, zero[k]), self.field_size[k])
+                     for k, (coord, push) in enumerate(((x, push_x), (y, push_y))))
 
     # ------------------------------------------------------------------ orders
-    def _orders(self, actions: torch.Tensor, dist: torch.Tensor):
-        """Per-unit orders: (target unit or -1 [B, U], move direction [B, U, 2], hold [B, U])."""
+    def _orders(self, actions, dist, x, y, alive, health, shield):
+        """Per-unit orders, unit-major: (target unit or -1, move x, move y, hold), each [U, B]."""
         A = self.n_agents
-        enemy = self._scripted_orders(dist, slice(A, None), slice(0, A))
+        enemy = self._scripted_orders(dist, x, y, alive, health, shield, slice(A, None), slice(0, A))
+        ai_target = self.ai_target.t()
         if self.config.scripted_allies:
-            ally = self._scripted_orders(dist, slice(0, A), slice(A, None))
-            self.ai_target = torch.cat([ally[0], enemy[0]], dim=1)
+            ally = self._scripted_orders(dist, x, y, alive, health, shield, slice(0, A), slice(A, None))
+            ai_target = torch.cat([ally[0], enemy[0]])
         else:
-            actions = actions.to(self.device).long()
+            actions = actions.to(self.device).long().t()
             attack = actions >= N_ACTIONS_NO_ATTACK
             is_move = (actions >= MOVE_NORTH) & (actions <= MOVE_WEST)
-            move_index = (actions - MOVE_NORTH).clamp(0, 3)
-            ally = (torch.where(attack, actions - N_ACTIONS_NO_ATTACK + A, -1),
-                    self.move_directions[move_index] * is_move[..., None],
-                    actions == STOP)
+            move = self.move_directions[(actions - MOVE_NORTH).clamp(0, 3)] * is_move[..., None]
+            ally = (_where(attack, actions - N_ACTIONS_NO_ATTACK + A, -1), move[..., 0], move[..., 1], actions == STOP)
             # allies that the AI does not drive keep ai_target -1
-            self.ai_target = torch.cat([self.ai_target[:, :A], enemy[0]], dim=1)
-        target, move, hold = (torch.cat(pair, dim=1) for pair in zip(ally, enemy))
-        return target, move, hold
+            ai_target = torch.cat([ai_target[:A], enemy[0]])
+        self.ai_target = ai_target.t().contiguous()
+        return tuple(torch.cat(pair) for pair in zip(ally, enemy))
 
-    def _scripted_orders(self, dist: torch.Tensor, rows: slice, opponents: slice):
+    def _scripted_orders(self, dist, x, y, alive, health, shield, rows: slice, opponents: slice):
         """The built-in AI of the units ``rows`` (one side) against ``opponents`` (the other).
 
         Attacks the weakest (``"focus"``) or nearest (``"nearest"``) opponent within
@@ -536,47 +564,46 @@ class Battle:
         stays in sight, else walks toward the nearest live opponent. ``"sticky"``
         keeps the last target even when another opponent is in range.
 
-        Works on the [B, rows, opponents] block of the distances only (a quarter of the
-        pairs): a unit's own side never enters its choice. Returns (target as a unit
-        index or -1, move direction, hold) of the rows.
+        Works on the [rows, opponents] block of the unit-major distances only (a quarter
+        of the pairs): a unit's own side never enters its choice. Returns (target as a
+        unit index or -1, move x, move y, hold) of the rows, each [rows, B].
         """
         cfg = self.config
         first = opponents.start
-        d = dist[:, rows, opponents]
-        alive = self.alive[:, rows]
-        opponent_alive = self.alive[:, None, opponents]
+        d = dist[rows, opponents]  # [R, C, B]
+        mine = alive[rows]
+        opponent_alive = alive[None, opponents]
         # acquire within the range an agent's attack action has, so that the AI
         # and the agents engage on equal terms
         acquirable = opponent_alive & (d <= cfg.shoot_range)
         if cfg.enemy_ai == "focus":  # the weakest (health + shield) in range, the nearer on a tie
-            score = (self.health + self.shield)[:, None, opponents] + 1e-3 * d
+            score = (health + shield)[None, opponents] + 1e-3 * d
         else:
             score = d
-        best_val, best = torch.where(acquirable, score, torch.inf).min(-1)
-        target = torch.where(torch.isfinite(best_val), best + first, -1)
+        best_val, best = _first_min(_where(acquirable, score, torch.inf))
+        target = _where(torch.isfinite(best_val), best + first, -1)
         # an attack order persists: a live target still in sight is chased when nobody
         # is in range ("focus", "nearest"), or kept whatever else is in range ("sticky");
         # the AI's targets are always opponents (or -1)
-        current = self.ai_target[:, rows]
-        held = (current - first).clamp(min=0)[..., None]
-        keep = (current >= 0) & self.alive[:, opponents].gather(1, held.squeeze(-1)) \
-            & (d.gather(2, held).squeeze(-1) < cfg.sight_range)
+        current = self.ai_target[:, rows].t()
+        held = (current - first).clamp(min=0)
+        keep = (current >= 0) & alive[opponents].gather(0, held) & (d.gather(1, held[:, None]).squeeze(1) < cfg.sight_range)
         if cfg.enemy_ai != "sticky":
             keep = keep & (target < 0)
-        target = torch.where(keep, current, target)
-        target = torch.where(alive, target, -1)
+        target = _where(keep, current, target)
+        target = _where(mine, target, -1)
         # with nobody in sight, walk toward the nearest live opponent (the game's AI
         # knows where the other side is); this also ends battles of survivors
-        hunt_val, hunt = torch.where(opponent_alive, d, torch.inf).min(-1)
-        pos = self.pos[:, rows]
-        goal = self.pos.gather(1, (hunt + first)[..., None].expand(-1, -1, 2))
-        to_goal = goal - pos
-        goal_dist = to_goal.norm(dim=-1, keepdim=True)
-        walking = (target < 0) & torch.isfinite(hunt_val) & alive
+        hunt_val, hunt = _first_min(_where(opponent_alive, d, torch.inf))
+        goal = hunt + first
+        to_goal = torch.stack([x.gather(0, goal) - x[rows], y.gather(0, goal) - y[rows]], -1)  # [R, B, 2]
+        goal_dist = eager_norm(to_goal) if torch.compiler.is_compiling() else to_goal.norm(dim=-1)
+        walking = (target < 0) & torch.isfinite(hunt_val) & mine
         # unit direction, shortened on the last stretch so that units stop at the goal
-        move = torch.where(walking[..., None], to_goal / torch.maximum(goal_dist, self.step_length[rows, None]), 0.0)
+        span = torch.maximum(goal_dist, self.step_length[rows, None])
+        move_x, move_y = (_where(walking, to_goal[..., k] / span, 0.0) for k in (0, 1))
         hold = (target < 0) & ~walking
-        return target, move, hold
+        return target, move_x, move_y, hold
 
 
 def action_name(action: int) -> str:
@@ -586,12 +613,140 @@ def action_name(action: int) -> str:
     return f"attack enemy {action - N_ACTIONS_NO_ATTACK}"
 
 
+def _sqrt(x: torch.Tensor) -> torch.Tensor:
+    """``x.sqrt()``, eager's kernel also when compiled (see :mod:`~torchrl_marl_attack.envs.eager_ops`)."""
+    return eager_sqrt(x) if torch.compiler.is_compiling() else x.sqrt()
+
+
+def _unit_major_distances(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Unit-major planes x, y [U, B] -> [U, U, B] distances, by :func:`_pairwise_distances`' formula."""
+    dx = x[:, None] - x[None]
+    dy = y[:, None] - y[None]
+    return _sqrt(dx * dx + dy * dy)
+
+
+# Why not torch.where, float * bool and min(dim) in the unit-major step: on the CPU (torch
+# 2.13) they run unvectorised loops, 1.7, 0.4 and 1.2 ms per 400k floats against 0.1 ms for
+# an add (`python benchmarks/eager_cpu_facts.py`); the same selections made with integer bit
+# masks, and the minimum from amin, are vectorised and give the very same bits. Other devices
+# and dtypes use torch's own ops.
+_SAME_SIZE_INT = {torch.float32: torch.int32, torch.float64: torch.int64, torch.int64: torch.int64,
+                  torch.int32: torch.int32}
+
+
+def _where(cond: torch.Tensor, a, b) -> torch.Tensor:
+    """``torch.where(cond, a, b)`` bit for bit, vectorised on the CPU; ``a``, ``b``: tensors of one dtype or numbers."""
+    ref = a if isinstance(a, torch.Tensor) else b
+    if (torch.compiler.is_compiling() or not isinstance(ref, torch.Tensor) or ref.device.type != "cpu"
+            or max(cond.numel(), ref.numel()) < _BIT_MASK_MIN_NUMEL or ref.dtype not in _SAME_SIZE_INT
+            or any(v.dtype != ref.dtype if isinstance(v, torch.Tensor) else
+                   isinstance(v, float) and not ref.dtype.is_floating_point for v in (a, b))):
+        return torch.where(cond, a, b)  # compiled code, other devices, small tensors, type promotions: torch's
+    ints = _SAME_SIZE_INT[ref.dtype]
+    keep = cond.to(ints).neg_()  # all ones where cond holds
+    a_bits, b_bits = (_bits(v, ref.dtype, ints, ref.device) for v in (a, b))
+    if a_bits is None and b_bits is None:
+        return torch.where(cond, a, b)
+    if a_bits is None:
+        out = b_bits & ~keep
+    elif b_bits is None:
+        out = a_bits & keep
+    else:
+        out = (a_bits & keep) | (b_bits & ~keep)
+    return out.view(ref.dtype)
+
+
+def _bits(value, dtype: torch.dtype, ints: torch.dtype, device: torch.device) -> torch.Tensor | None:
+    """A tensor, or a Python number as a 0-d tensor of ``dtype``, viewed as integers; None for the number +0."""
+    if isinstance(value, torch.Tensor):
+        return value.view(ints)
+    if value == 0 and math.copysign(1.0, value) > 0:
+        return None
+    key = (value, dtype, device)
+    if key not in _SCALAR_BITS:
+        _SCALAR_BITS[key] = torch.tensor(value, dtype=dtype, device=device).view(ints)
+    return _SCALAR_BITS[key]
+
+
+_SCALAR_BITS: dict = {}
+#: below this many elements torch's own where and multiply are as fast (one op each)
+_BIT_MASK_MIN_NUMEL = 8192
+
+
+def _times_mask(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``x * mask`` bit for bit for finite float ``x`` and bool ``mask`` (zeros keep x's sign), vectorised on the CPU."""
+    if (torch.compiler.is_compiling() or x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64)
+            or x.numel() < _BIT_MASK_MIN_NUMEL):
+        return x * mask
+    ints = _SAME_SIZE_INT[x.dtype]
+    keep = mask.to(ints).neg_() | torch.iinfo(ints).min  # all ones, or the sign bit only
+    return (x.view(ints) & keep).view(x.dtype)
+
+
+@torch.compiler.disable
+def _tie_push(tied, tie_direction, push_x, push_y):
+    """The push of units on the very same spot (rare), added to ``push_x``, ``push_y`` [U, B].
+
+    Summed battle-major, as before the step was unit-major, and eager also in a compiled
+    step (a data-dependent branch; its sum in eager's order)."""
+    if not bool(tied.any()):
+        return push_x, push_y
+    tie = (tied.permute(2, 0, 1).contiguous()[..., None] * tie_direction).sum(2)  # [B, U, 2]
+    return push_x + tie[..., 0].t(), push_y + tie[..., 1].t()
+
+
+def _first_min(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``values.min(1)`` of [R, C, B] (no NaN): the minimum and the first index holding it.
+
+    ``min(dim)`` itself where it is cheap (small tensors, other devices); from ``amin``
+    where it is not (its index search is an unvectorised loop on the CPU)."""
+    if not torch.compiler.is_compiling() and (values.device.type != "cpu" or values.numel() < _BIT_MASK_MIN_NUMEL):
+        return values.min(1)
+    low = values.amin(1)
+    columns = values.shape[1]
+    offset = torch.arange(columns, device=values.device, dtype=torch.int32)[:, None] - columns
+    first = ((values == low[:, None]).to(torch.int32) * offset).amin(1) + columns
+    return low, first.long()
+
+
+#: the float lanes of torch's vectorised innermost sum, by CPU capability, where
+#: benchmarks/eager_cpu_facts.py verified the order below (others use torch's sum)
+_INNER_SUM_LANES = {"AVX2": 8}
+_CAPABILITY = torch.backends.cpu.get_cpu_capability()
+
+
+def _sum_over_units(t: torch.Tensor) -> torch.Tensor:
+    """[U, U, B] -> [U, B], summed over dim 1 bit for bit as ``t.permute(2, 0, 1).sum(2)``.
+
+    Torch sums an innermost dimension of n >= lanes (8 for AVX2) floats as: the
+    elements past the last full vector first, then each lane's own sum in lane order;
+    over 5 vectors it adds in more accumulators. Where that order is not verified, the
+    battle-major sum itself (a transposing copy).
+    """
+    n = t.shape[1]
+    lanes = _INNER_SUM_LANES.get(_CAPABILITY) if t.device.type == "cpu" else None
+    if lanes is None or not lanes <= n < 5 * lanes or (not torch.compiler.is_compiling()
+                                                         and t.numel() < _BIT_MASK_MIN_NUMEL):
+        return t.permute(2, 0, 1).contiguous().sum(2).t()
+    full = n // lanes * lanes
+    vector = [t[:, k] for k in range(lanes)]
+    for start in range(lanes, full, lanes):
+        vector = [v + t[:, start + k] for k, v in enumerate(vector)]
+    total = torch.zeros_like(t[:, 0])
+    for k in range(full, n):
+        total = total + t[:, k]
+    for v in vector:
+        total = total + v
+    return total
+
+
+
 def _pairwise_distances(pos: torch.Tensor) -> torch.Tensor:
     """[B, U, 2] -> [B, U, U] Euclidean distances, on x and y planes."""
     x, y = pos[..., 0], pos[..., 1]
     dx = x[:, :, None] - x[:, None, :]
     dy = y[:, :, None] - y[:, None, :]
-    return (dx * dx + dy * dy).sqrt()
+    return _sqrt(dx * dx + dy * dy)
 
 
 class BattleView:

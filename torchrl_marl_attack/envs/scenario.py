@@ -176,6 +176,8 @@ class CombatScenario(BaseScenario):
         scripted_allies: the allies follow the scripted AI too (mirror match).
         absent_agents: allies that start every battle dead (diagnostic).
         enemy_ai: the scripted AI's targeting, ``"sticky"`` (default), ``"nearest"`` or ``"focus"``.
+        compile_battle: run the battle's step through ``torch.compile``, bit for bit the same
+            (see :class:`~torchrl_marl_attack.envs.battle.Battle`); default False.
         seed: seed of the battle's start-position generator (``vmas.make_env``
             takes ``seed`` for itself: with VMAS the generator is seeded from VMAS's
             seeded RNG at the first reset, so ``vmas.make_env(seed=...)`` is
@@ -190,13 +192,16 @@ class CombatScenario(BaseScenario):
                               absent_agents=tuple(kwargs.pop("absent_agents", ())),
                               enemy_ai=kwargs.pop("enemy_ai", "sticky"))
         seed = kwargs.pop("seed", None)
+        compile_battle = kwargs.pop("compile_battle", False)
         # Without a seed the generator is seeded at the first reset, which VMAS's
         # constructor runs after seeding its RNG: vmas.make_env(seed=...) is reproducible.
         self._seed_at_first_reset = seed is None
         if kwargs:
             raise TypeError(f"CombatScenario got unknown arguments {sorted(kwargs)}; valid: "
-                            "map_name, last_action_obs, agent_id_obs, scripted_allies, absent_agents, enemy_ai, seed")
-        self.battle = Battle(map_name, batch_size=batch_dim, device=device, config=config, seed=seed or 0)
+                            "map_name, last_action_obs, agent_id_obs, scripted_allies, absent_agents, enemy_ai, seed, "
+                            "compile_battle")
+        self.battle = Battle(map_name, batch_size=batch_dim, device=device, config=config, seed=seed or 0,
+                             compile=compile_battle)
         b = self.battle
         self.layout = ObservationLayout.for_battle(b, self.last_action_obs, self.agent_id_obs)
         w, h = b.map.size

@@ -87,6 +87,12 @@ class CombatEnv(EnvBase):
         enemy_ai: the scripted AI's targeting: ``"sticky"`` (default: keep a target
             while it is in sight), ``"nearest"`` or ``"focus"`` (the nearest or the
             weakest in range, each step); see :class:`~torchrl_marl_attack.envs.BattleConfig`.
+        compile_battle: run the battle's rules through ``torch.compile``: the same
+            trajectories bit for bit, a faster step once compiled (the first step of a
+            new env compiles, tens of seconds on 2 cores); see
+            :class:`~torchrl_marl_attack.envs.battle.Battle`. Default False. (TorchRL's
+            own ``compile=`` of every env compiles ``step_and_maybe_reset`` whole,
+            observations included, which is slower here at thousands of battles.)
 
     Example:
         >>> from torchrl_marl_attack import make_env
@@ -113,12 +119,15 @@ class CombatEnv(EnvBase):
         absent_agents: tuple[int, ...] = (),
         enemy_ai: str = "sticky",
         stream: str | None = None,
+        compile_battle: bool = False,
     ):
         self.stream = None if stream is None else check_stream(stream)
         if seed is not None and stream is not None:
             stream_seed(stream, seed)  # refuses a non-integer seed before anything is built
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if not isinstance(compile_battle, bool):
+            raise ValueError(f"compile_battle must be True or False, got {compile_battle!r}")
         spec = get_map(map_name)
         device = check_device(device)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
@@ -137,6 +146,7 @@ class CombatEnv(EnvBase):
             absent_agents=tuple(absent_agents),
             enemy_ai=enemy_ai,
             seed=seed,
+            compile_battle=compile_battle,
         )
         self.scenario: CombatScenario = self.vmas_env.scenario
         self.battle = self.scenario.battle
