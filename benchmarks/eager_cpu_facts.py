@@ -15,7 +15,8 @@ Prints, at the battle's pair shape (4096 battles x 10 x 10 units, float32, one t
    eager's bits;
 3. summation order: whether a sum over the innermost dimension of 10 equals the same sum over an outer
    dimension (sequential), whether "the elements past the last full 8-lane vector first, then
-   the lanes in order" reproduces it, and for which numbers of units (2..47) it does.
+   the lanes in order" reproduces it, and for which numbers of units (2..47) it does; with
+   ``--compile``, whether inductor's sqrt, sum and norm give eager's bits.
 
 These decide what a faster step may change: a battle-last layout ([U, U, B]) turns the innermost
 sums of ``Battle._separate`` into outer ones, and a compiled step rounds its square roots otherwise.
@@ -114,8 +115,11 @@ def summation_order(rows: int = 40960, units: int = 10) -> dict[str, object]:
 def compiled_bits() -> dict[str, bool]:
     g = torch.Generator().manual_seed(0)
     x = torch.rand(4096, 10, 10, generator=g) * 100
+    v = torch.randn(4096, 5, 2, generator=g) * 10
     return {"compiled sqrt == eager sqrt": torch.equal(torch.compile(torch.sqrt)(x), x.sqrt()),
-            "compiled sum(-1) == eager sum(-1)": torch.equal(torch.compile(lambda t: t.sum(-1))(x), x.sum(-1))}
+            "compiled sum(-1) == eager sum(-1)": torch.equal(torch.compile(lambda t: t.sum(-1))(x), x.sum(-1)),
+            "compiled norm(dim=-1) == eager norm": torch.equal(torch.compile(lambda t: t.norm(dim=-1))(v),
+                                                                v.norm(dim=-1))}
 
 
 def main(argv=None) -> int:
