@@ -23,6 +23,10 @@ collide softly (overlaps are relaxed once per step, so crowds can still squeeze)
 the field is an open rectangle, attacks land at once (no projectile travel), and when
 several hits arrive in one step the shield absorbs them first as a whole.
 
+The rules run unit-major (every tensor [units, ..., battles]: torch's CPU loops then run
+along the battles) and, with ``Battle(compile=True)``, through ``torch.compile``; both give
+the same trajectories bit for bit (README, *Speed*).
+
 The scripted AI moves toward the other side and attacks an opponent in range. Which
 one (``BattleConfig.enemy_ai``): ``"sticky"`` (the default, and the battle of every
 shipped checkpoint) acquires the nearest and keeps it while it lives and stays in
@@ -423,8 +427,8 @@ class Battle:
         t_dist, t_reach = self._to_target(dist, safe_target)
         approach = has_target & (t_dist > t_reach)
         # walk until just inside reach, so the attack lands despite rounding
-        approach_len = torch.minimum(self.step_length[:, None], t_dist - t_reach + _REACH_SLACK).clamp(min=0)
         step_length, gap = self.step_length[:, None], t_dist.clamp(min=1e-6)
+        approach_len = torch.minimum(step_length, t_dist - t_reach + _REACH_SLACK).clamp(min=0)
         new_x, new_y = (
             coord + _times_mask(_where(approach, (coord.gather(0, safe_target) - coord) / gap * approach_len, 0.0)
                                 + move * step_length, alive)
