@@ -31,10 +31,17 @@ TEAM_CASES = [
     ({"mixer.kind": "attention"}, ValueError, "unknown mixer 'attention'"),
     ({"init_from": "nope.safetensors"}, FileNotFoundError, "not found"),
     ({"device": "tpu"}, ValueError, "invalid device 'tpu'"),
+    ({"env.kwargs": {"enemy_ai": "focus"}}, ValueError, r"env.kwargs sets \['enemy_ai'\]"),
+    ({"env.kwargs": {"compile_battle": "yes"}}, ValueError, "compile_battle must be True or False, got 'yes'"),
 ]
 
 
-@pytest.mark.parametrize("override, error, message", TEAM_CASES, ids=[next(iter(o)) for o, _, _ in TEAM_CASES])
+def _case_id(override: dict) -> str:
+    key, value = next(iter(override.items()))
+    return f"{key}.{next(iter(value))}" if isinstance(value, dict) else key
+
+
+@pytest.mark.parametrize("override, error, message", TEAM_CASES, ids=[_case_id(o) for o, _, _ in TEAM_CASES])
 def test_train_team_refuses_bad_settings(tmp_path, override, error, message):
     from torchrl_marl_attack.training import train_team as train
 

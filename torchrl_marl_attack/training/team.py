@@ -54,12 +54,28 @@ from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
 
 
 def task_of(cfg: DictConfig) -> dict:
-    """The task of a training config: ``{"name", "max_steps", "kwargs"}`` for :func:`make_task_env`."""
+    """The task of a training config: ``{"name", "max_steps", "kwargs"}`` for :func:`make_task_env`.
+
+    The combat env takes its map and scripted enemy from the top-level ``map`` and
+    ``enemy_ai``, and any other :func:`~torchrl_marl_attack.make_env` argument from
+    ``env.kwargs`` (e.g. ``{compile_battle: true}``).
+
+    Example:
+        >>> from omegaconf import OmegaConf
+        >>> cfg = OmegaConf.create({"map": "3m", "enemy_ai": "sticky",
+        ...                         "env": {"name": "combat", "kwargs": {"compile_battle": True}}})
+        >>> task_of(cfg)["kwargs"]
+        {'enemy_ai': 'sticky', 'compile_battle': True}
+    """
     env = cfg.env
+    kwargs = OmegaConf.to_container(env.kwargs, resolve=True) if env.get("kwargs") else {}
     if env.name == "combat":
-        return {"name": cfg.map, "max_steps": None, "kwargs": {"enemy_ai": cfg.enemy_ai}}
-    return {"name": str(env.name), "max_steps": env.max_steps,
-            "kwargs": OmegaConf.to_container(env.kwargs, resolve=True) if env.get("kwargs") else {}}
+        clash = sorted(set(kwargs) & {"map_name", "enemy_ai", "num_envs", "device", "seed", "stream"})
+        if clash:
+            raise ValueError(f"env.kwargs sets {clash}: the combat env takes them from the top-level config "
+                             "(map, enemy_ai, env.num_envs, device, seed) and its streams; remove them from env.kwargs")
+        return {"name": cfg.map, "max_steps": None, "kwargs": {"enemy_ai": cfg.enemy_ai, **kwargs}}
+    return {"name": str(env.name), "max_steps": env.max_steps, "kwargs": kwargs}
 
 
 def make_stability_loss(config, qnet, env, seed: int = 0):
