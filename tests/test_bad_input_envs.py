@@ -54,9 +54,10 @@ def _stops(n_envs: int, n_agents: int) -> torch.Tensor:
         (dict(enemy_ai="smart"), ValueError, r"enemy_ai must be one of .*got 'smart'"),
         (dict(absent_agents=(5,)), ValueError, r"absent_agents \[5\] are outside the team of 5 agents"),
         (dict(absent_agents=(-1,)), ValueError, r"absent_agents \[-1\] are outside the team"),
+        (dict(compile_battle="yes"), ValueError, r"compile_battle must be True or False, got 'yes'"),
     ],
     ids=["bad-map", "num_envs-0", "num_envs-negative", "num_envs-float", "num_envs-bool", "device-tpu",
-         "device-cuda99", "enemy_ai", "absent-agent-5", "absent-agent-negative"],
+         "device-cuda99", "enemy_ai", "absent-agent-5", "absent-agent-negative", "compile_battle"],
 )
 def test_make_env_refuses(kwargs, error, match):
     with pytest.raises(error, match=match):
@@ -130,6 +131,11 @@ def test_battle_step_refuses(action, error, match):
     with pytest.raises(error, match=match):
         battle.check_actions(action)
     _assert_untouched(battle, before)
+
+
+def test_battle_refuses_a_compile_flag_that_is_not_a_bool():
+    with pytest.raises(ValueError, match=r"compile must be True or False, got 1"):
+        Battle("3m", batch_size=2, compile=1)
 
 
 def test_battle_step_validate_false_is_an_opt_out():

@@ -112,9 +112,10 @@ class Battle:
         compile: run the rules of :meth:`step` through ``torch.compile`` (inductor).
             The same trajectories bit for bit (the square roots and norms stay eager's
             kernels, :mod:`~torchrl_marl_attack.envs.eager_ops`; ``tests/test_battle.py``
-            compares a compiled and an eager rollout), 1.7-4x faster steps on the CPU
-            (``python benchmarks/env_throughput.py --compile-battle``); the first step of each
-            batch size compiles first (tens of seconds on 2 cores). Default False.
+            compares a compiled and an eager rollout); faster env steps on the CPU, most at
+            tens to hundreds of battles (``python benchmarks/env_throughput.py --battle eager
+            compiled``); the first step of each batch size compiles first (tens of seconds on
+            2 cores). Default False.
 
     Example:
         >>> import torch
@@ -179,10 +180,8 @@ class Battle:
         self.shield_regen = torch.tensor([u.shield_regen_per_s * STEP_SECONDS for u in units], **f)
         self.shield_regen_delay = torch.tensor([u.shield_regen_delay_s / STEP_SECONDS for u in units], **f)
         self.type_index = torch.tensor([m.unit_types.index(n) for n in m.allies + m.enemies], device=self.device)
-        self.team = torch.tensor([0] * self.n_agents + [1] * self.n_enemies, device=self.device)
         # Centre-to-centre distance at which unit i can hit unit j.
         self.reach = self.weapon_range[:, None] + self.radius[:, None] + self.radius[None, :]
-        self.opponents = self.team[:, None] != self.team[None, :]  # [U, U]
         self._min_gap = self.radius[:, None] + self.radius[None, :]
         self._eye = torch.eye(self.n_units, dtype=torch.bool, device=self.device)
         # antisymmetric unit vectors for pairs that stand on the same spot
@@ -638,6 +637,12 @@ _SAME_SIZE_INT = {torch.float32: torch.int32, torch.float64: torch.int64, torch.
                   torch.int32: torch.int32}
 
 
+#: Python numbers as 0-d integer tensors of their bits, by (value, dtype, device)
+_SCALAR_BITS: dict = {}
+#: below this many elements torch's own where and multiply are as fast (one op each)
+_BIT_MASK_MIN_NUMEL = 8192
+
+
 def _where(cond: torch.Tensor, a, b) -> torch.Tensor:
     """``torch.where(cond, a, b)`` bit for bit, vectorised on the CPU; ``a``, ``b``: tensors of one dtype or numbers."""
     ref = a if isinstance(a, torch.Tensor) else b
@@ -670,11 +675,6 @@ def _bits(value, dtype: torch.dtype, ints: torch.dtype, device: torch.device) ->
     if key not in _SCALAR_BITS:
         _SCALAR_BITS[key] = torch.tensor(value, dtype=dtype, device=device).view(ints)
     return _SCALAR_BITS[key]
-
-
-_SCALAR_BITS: dict = {}
-#: below this many elements torch's own where and multiply are as fast (one op each)
-_BIT_MASK_MIN_NUMEL = 8192
 
 
 def _times_mask(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -742,7 +742,6 @@ def _sum_over_units(t: torch.Tensor) -> torch.Tensor:
     for v in vector:
         total = total + v
     return total
-
 
 
 def _pairwise_distances(pos: torch.Tensor) -> torch.Tensor:
