@@ -251,9 +251,24 @@ def _pair_rows(up_alpha, down_alpha, beta, exclusive, chunk: int | None, partner
                       for k in range(0, N, chunk)])
 
 
+def _first_max(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``values.max(-1)``: the maximum of every row and the first index holding it (NaN counts as the maximum).
+
+    Under ``torch.compile``, from ``amax`` and the least index equal to it: inductor's CPU code for ``max`` with
+    its index is a scalar loop, the two vectorised reductions measured 0.6x the compiled JSMA step's time; in
+    eager mode ``max`` itself (one kernel against four).
+    """
+    if not torch.compiler.is_compiling():
+        return values.max(-1)
+    best = values.amax(-1, keepdim=True)
+    index = torch.arange(values.shape[-1], device=values.device)
+    first = torch.where((values == best) | (values != values), index, values.shape[-1]).amin(-1)
+    return best.squeeze(-1), first
+
+
 def _pair_from_rows(rows, alpha, beta, up_alpha, down_alpha, exclusive):
     """The best feature (the first maximum of ``rows``), then its best partner: ``(score, i, j, direction)``."""
-    score, i = rows.max(-1)
+    score, i = _first_max(rows)
     # second pass: the best partner of the best feature, one row per sample (same float formula)
     b = beta.gather(1, i[:, None]) + beta
     su = torch.relu(up_alpha.gather(1, i[:, None]) + up_alpha) * torch.relu(-b)
@@ -261,7 +276,7 @@ def _pair_from_rows(rows, alpha, beta, up_alpha, down_alpha, exclusive):
     s = torch.maximum(su, sd).scatter(1, i[:, None], 0.0)
     if exclusive is not None:
         s = s * (1 - exclusive.gather(1, i[:, None]) * exclusive)
-    j = s.argmax(-1)
+    j = _first_max(s)[1]
     direction = torch.sign(alpha.gather(1, i[:, None]) + alpha.gather(1, j[:, None])).squeeze(1)
     return score, i, j, direction
 
@@ -598,27 +613,27 @@ class JSMA(Crafter):
         theta = torch.as_tensor(theta, dtype=x0.dtype, device=x0.device).expand(N)
         iterations = torch.zeros(N, dtype=torch.long, device=x0.device)
         success = torch.zeros(N, dtype=torch.bool, device=x0.device)
-        active = torch.arange(N, device=x0.device)
         if action_mask is not None:
             n = action_mask.shape[-1]
         elif N:
             with torch.no_grad():
-                n = q_fn(x0[:1], active[:1]).shape[-1]
+                n = q_fn(x0[:1], torch.zeros(1, dtype=torch.long, device=x0.device)).shape[-1]
         feature_mask = self._mask(x0)
+        # The rows still running, compacted: their ids, inputs, clean inputs, targets, steps, legal actions
+        # and iterations. A row's x and iterations are written back once, when it stops (gathering and
+        # scattering every row each iteration measured a sixth of an iteration's time at 4096 inputs).
+        active, xa, x0a, ta, th = torch.arange(N, device=x0.device), x0.clone(), x0, target, theta
+        legal, its = action_mask, iterations.clone()
         for _ in range(self.max_iter + 1):
             if active.numel() == 0:
                 break
-            xa, x0a, ta = x[active], x0[active], target[active]
-            legal = None if action_mask is None else action_mask[active]
             # only two rows of the Jacobian matter: the target's and the sum of the other legal actions'
             M = ta.shape[0]
             onehot = torch.zeros(M, n, dtype=x0.dtype, device=x0.device).scatter_(1, ta[:, None], 1.0)
             others = (torch.ones_like(onehot) if legal is None else legal.to(x0.dtype)) - onehot
             q, grads = jacobian(q_fn, xa, active, torch.stack([onehot, others], dim=1))  # [M, n], [M, 2, D]
             won = legal_argmax(q, legal) == ta
-            success[active] = won
-            th = theta[active]
-            keep = ~won & (iterations[active] < self.max_iter)
+            keep = ~won & (its < self.max_iter)
             if self.max_l1 is not None:  # a step adds up to 2 theta to the L1 norm
                 keep &= (xa - x0a).abs().sum(-1) + 2 * th <= self.max_l1 + 1e-5
             if sample is not None and won.any():  # a larger theta of an input that succeeded: no longer needed
@@ -626,15 +641,26 @@ class JSMA(Crafter):
                 lowest = torch.full((N,), torch.inf, dtype=th.dtype, device=th.device)  # N >= the inputs
                 lowest.scatter_reduce_(0, s_active[won], th[won], "amin")
                 keep &= th < lowest[s_active]
-            if not keep.any():
-                break
-            active, xa, x0a, ta, grads, th = active[keep], xa[keep], x0a[keep], ta[keep], grads[keep], th[keep]
-            x_new, movable = _jsma_move(xa, x0a, grads[:, 0], grads[:, 1], th, feature_mask, *self.bounds,
-                                        self.max_linf, self.max_l0, compile=self.compile)
-            x[active] = x_new
-            iterations[active] += movable.long()
-            # a sample with no admissible pair left stops (torchattacks keeps pushing feature 0)
-            active = active[movable]
+            success[active[won]] = True
+            if not keep.all():  # the rows that stop here
+                stop = active[~keep]
+                x[stop], iterations[stop] = xa[~keep], its[~keep]
+                if not keep.any():
+                    return x, success, iterations
+                rows = keep.nonzero().squeeze(1)
+                active, xa, x0a, ta, th, its, grads = (t.index_select(0, rows) for t in (active, xa, x0a, ta, th, its,
+                                                                                        grads))
+                legal = None if legal is None else legal.index_select(0, rows)
+            xa, movable = _jsma_move(xa, x0a, grads[:, 0], grads[:, 1], th, feature_mask, *self.bounds,
+                                     self.max_linf, self.max_l0, compile=self.compile)
+            its += movable.long()
+            if not movable.all():  # a sample with no admissible pair left stops (torchattacks keeps pushing feature 0)
+                stop = active[~movable]
+                x[stop], iterations[stop] = xa[~movable], its[~movable]
+                rows = movable.nonzero().squeeze(1)
+                active, xa, x0a, ta, th, its = (t.index_select(0, rows) for t in (active, xa, x0a, ta, th, its))
+                legal = None if legal is None else legal.index_select(0, rows)
+        x[active], iterations[active] = xa, its  # rows still running when the loop ends
         return x, success, iterations
 
     def forward(self, x, target, q_fn, action_mask=None):
