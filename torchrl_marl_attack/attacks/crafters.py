@@ -281,6 +281,21 @@ def _pair_from_rows(rows, alpha, beta, up_alpha, down_alpha, exclusive):
     return score, i, j, direction
 
 
+def _compiled_in_rows(fn, rows: tuple[int, ...]):
+    """``fn`` through ``torch.compile``, dynamic in the first dimension (the samples) of the arguments at
+    the positions ``rows`` and static in every other: the feature count is then a constant of the generated
+    loops (no tail test in the pair pass's inner loop: 0.92x its time at 96 features, the same results)."""
+    compiled = torch.compile(fn)
+
+    def call(*args):
+        for k in rows:
+            if args[k] is not None:
+                torch._dynamo.maybe_mark_dynamic(args[k], 0)
+        return compiled(*args)
+
+    return call
+
+
 _compiled_partner_scores = None
 
 
@@ -288,7 +303,7 @@ def _compiled_pair_pass():
     """:func:`_fused_partner_scores` through ``torch.compile``, once per process."""
     global _compiled_partner_scores
     if _compiled_partner_scores is None:
-        _compiled_partner_scores = torch.compile(_fused_partner_scores, dynamic=True)
+        _compiled_partner_scores = _compiled_in_rows(_fused_partner_scores, rows=(0, 1, 2, 4))
     return _compiled_partner_scores
 
 
@@ -379,7 +394,8 @@ def _jsma_move(x, x0, alpha, beta, theta, feature_mask, lo: float, hi: float, ma
         inputs, pair_pass, step = _move_inputs, _partner_scores, _move_step
     else:
         if _compiled_move is None:
-            _compiled_move = (torch.compile(_move_inputs, dynamic=True), torch.compile(_move_step, dynamic=True))
+            _compiled_move = (_compiled_in_rows(_move_inputs, rows=(0, 1, 2)),
+                              _compiled_in_rows(_move_step, rows=(0, 1, 2, 3, 4, 5, 6, 7, 8)))
         (inputs, step), pair_pass = _compiled_move, _compiled_pair_pass()
     up_alpha, down_alpha, exclusive = inputs(x, x0, alpha, feature_mask, lo, hi, max_linf, max_l0)
     if exclusive is not None and not exclusive.any():  # no pair is exclusive: the cheaper pass
