@@ -2,6 +2,7 @@
 
     python benchmarks/crafter_speed.py                     # batch 4096, one torch thread
     python benchmarks/crafter_speed.py --batch 1024 --baseline-samples 32
+    python benchmarks/crafter_speed.py --malloc default        # glibc's thresholds (the runners keep freed memory)
 
 Compares, on a random 96-64-64-11 ReLU network and random inputs in [-1, 1] with a
 random target action other than the clean argmax (all actions legal):
@@ -36,6 +37,7 @@ import torch
 from torchrl_marl_attack.attacks import JSMA, DynamicJSMA, ItFGSM, stateless_q
 from torchrl_marl_attack.attacks.access import QueryOracle
 from torchrl_marl_attack.attacks.crafters import legal_argmax
+from torchrl_marl_attack.utils import keep_freed_memory
 
 
 def make_problem(batch: int, seed: int):
@@ -124,8 +126,12 @@ def main(argv=None):
                         help="d-JSMA with its thetas one at a time and at once, on this many inputs (a grid cell's "
                              "attacked victims per step are tens to hundreds)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--malloc", choices=("kept", "default"), default="kept",
+                        help="kept: the process keeps freed memory, as the package's runners set it "
+                             "(torchrl_marl_attack.utils.keep_freed_memory); default: glibc's own thresholds")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    kept = keep_freed_memory() if args.malloc == "kept" else False
     net, x, target = make_problem(args.batch, args.seed)
     q_fn = stateless_q(net)(None)  # analytic Jacobian of the Sequential
     max_features = args.max_features
@@ -186,7 +192,7 @@ def main(argv=None):
 
     print(f"\nbatch {args.batch}, {args.threads} thread(s), theta {args.theta}, at most {max_features} features "
           f"changed (ours: at most {args.max_iter} iterations per attempt); torchattacks on the first {sub.stop} "
-          f"inputs, ART on the first {art_n}")
+          f"inputs, ART on the first {art_n}; freed memory {'kept' if kept else 'glibc default'} (--malloc)")
     print(f"matmul speed {gflops:.1f} GFLOP/s -> FLOP ideal of one JSMA iteration {ideal_us:.2f} us/sample; "
           f"torch.compile of JSMA's move {compile_s:.1f} s (once)\n")
     print("| method | samples | us/sample | success | mean L1 | mean L1 (successes) | us/sample-iteration | "

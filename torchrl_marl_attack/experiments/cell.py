@@ -30,6 +30,7 @@ from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import team_env
 from torchrl_marl_attack.pretrained import env_for_team, load_team, read_metadata, resolve_team_path, trained_enemy_ai
 from torchrl_marl_attack.seeding import check_stream, seed_record
+from torchrl_marl_attack.utils import keep_freed_memory
 
 __all__ = ["evaluate_attack", "positive_int", "L1_HIST_MAX", "L1_HIST_BIN"]
 
@@ -56,7 +57,8 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
         episodes: battles; ``parallel`` of them at once (default: all).
         seed, stream: the battles are those of ``seed`` in seed stream ``stream``
             (:mod:`torchrl_marl_attack.seeding`; None: the raw seed, as in 0.2).
-        device: where battles and networks run. ``threads``: torch's CPU threads (None: unchanged).
+        device: where battles and networks run. ``threads``: torch's CPU threads (None: unchanged). Like the
+            training loops, it sets the process to keep freed memory (:func:`~torchrl_marl_attack.utils.keep_freed_memory`).
         map_name, enemy_ai: default the team's map and the scripted AI it was trained against
             (a team of another task than the battle plays the task it was trained on: these are refused).
         defence: a :class:`~torchrl_marl_attack.defences.Defence` (or its dict) that the team runs behind
@@ -76,6 +78,7 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
     seeds = seed_record(stream, seed) if stream is not None else {"stream": None, "seed": seed, "battle_seed": seed}
     if threads is not None:
         torch.set_num_threads(positive_int(threads, "threads"))
+    keep_freed_memory()  # the crafters' temporaries reuse freed memory (see its docstring)
     path = resolve_team_path(team)
     team_meta = read_metadata(path)
     if team_meta.get("task") is None:  # the battle: another map or scripted AI may be asked for

@@ -60,7 +60,7 @@ from torchrl_marl_attack.pretrained import (adversary_budget, load_adversary, lo
                                             resolve_adversary_path, resolve_team_path, save_adversary, trained_enemy_ai)
 from torchrl_marl_attack.envs.torchrl_env import check_device
 from torchrl_marl_attack.seeding import seed_record
-from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
+from torchrl_marl_attack.utils import atomic_json, atomic_torch_save, keep_freed_memory
 
 
 def transitions(batch: TensorDict, target: LearnedTarget | BudgetedLearnedTarget | JointLearnedTarget) -> TensorDict:
@@ -158,6 +158,7 @@ def _expand_for_budget(network: torch.nn.Module, every_step: torch.nn.Module) ->
 def train_adversary(cfg: DictConfig) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(int(cfg.threads))
+    keep_freed_memory()  # the updates' temporaries reuse freed memory (see its docstring)
     device = check_device(cfg.device)
     out = Path(cfg.output_dir)  # created by the first write: a refused setting leaves nothing behind
     team_path = resolve_team_path(cfg.team)

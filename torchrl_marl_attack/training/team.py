@@ -50,7 +50,7 @@ from torchrl_marl_attack.pretrained import load_team, resolve_team_path, save_te
 from torchrl_marl_attack.envs.tasks import make_task_env
 from torchrl_marl_attack.envs.torchrl_env import check_device
 from torchrl_marl_attack.seeding import seed_record
-from torchrl_marl_attack.utils import atomic_json, atomic_torch_save
+from torchrl_marl_attack.utils import atomic_json, atomic_torch_save, keep_freed_memory
 
 
 def task_of(cfg: DictConfig) -> dict:
@@ -109,6 +109,7 @@ def train_team(cfg: DictConfig) -> dict:
     """Runs one training; returns the last evaluation summary."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(int(cfg.threads))
+    keep_freed_memory()  # the updates' temporaries reuse freed memory (see its docstring)
     out = Path(cfg.output_dir)  # created by the first write: a refused setting leaves nothing behind
     device = check_device(cfg.device)
 
