@@ -126,6 +126,8 @@ def main(argv=None):
                         help="d-JSMA with its thetas one at a time and at once, on this many inputs (a grid cell's "
                              "attacked victims per step are tens to hundreds)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ideal-rounds", type=int, default=5,
+                        help="runs of compiled JSMA timed between two matmul-speed measurements (its ratio to the ideal)")
     parser.add_argument("--malloc", choices=("kept", "default"), default="kept",
                         help="kept: the process keeps freed memory, as the package's runners set it "
                              "(torchrl_marl_attack.utils.keep_freed_memory); default: glibc's own thresholds")
@@ -218,6 +220,22 @@ def main(argv=None):
     frac = ideal_us / ours_full["us_per_sample_iteration"]
     print(f"our compiled JSMA per sample-iteration: {ours_full['us_per_sample_iteration']:.1f} us = "
           f"{frac:.0%} of the FLOP ideal ({ideal_us:.2f} us)")
+    # the same against the matmul speed measured right before and after each run: on a shared machine whose
+    # speed drifts, one matmul figure at the start is not the speed the JSMA run saw
+    ratios = []
+    print(f"\ncompiled JSMA against its FLOP ideal, {args.ideal_rounds} rounds (matmul speed measured before and "
+          "after each run):")
+    for k in range(args.ideal_rounds):
+        before = matmul_gflops()
+        r, seconds = timed(lambda: compiled(x, target, q_fn))
+        after = matmul_gflops()
+        per_it = 1e6 * seconds / max(1, int(r.iterations.sum()))
+        ideal = 1e6 * jac_flops / ((before + after) / 2 * 1e9)
+        ratios.append(per_it / ideal)
+        print(f"  round {k + 1}: {per_it:.2f} us per sample-iteration, matmul {before:.1f} / {after:.1f} GFLOP/s, "
+              f"ideal {ideal:.2f} us: {per_it / ideal:.2f}x")
+    if ratios:
+        print(f"median: {sorted(ratios)[len(ratios) // 2]:.2f}x the FLOP ideal")
     return rows
 
 
