@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from torchrl_marl_attack.attacks import CRAFTERS as CRAFTER_NAMES
 from torchrl_marl_attack.attacks import make_crafter
 from torchrl_marl_attack.attacks import stateless_q
-from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, DynamicJSMA, ItFGSM, best_pair, legal_argmax, pair_saliency
+from torchrl_marl_attack.attacks.crafters import (FGSM, JSMA, DynamicJSMA, ItFGSM, best_pair, compiled_sequential_jacobian,
+                                                 legal_argmax, pair_saliency, sequential_jacobian)
 from torchrl_marl_attack.attacks.factory import CRAFTER_OPTIONS
 from torchrl_marl_attack.envs import ObservationLayout
 
@@ -189,6 +190,18 @@ def test_compiled_pair_search_matches_eager():
     compiled = best_pair(alpha, beta, up, down, compile=True)
     for e, c in zip(eager, compiled):
         assert torch.allclose(e.float(), c.float())
+
+
+@pytest.mark.parametrize("activation", [torch.nn.ReLU, torch.nn.Tanh])
+def test_compiled_sequential_jacobian_is_the_eager_one_bit_for_bit(activation):
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(12, 16), activation(), torch.nn.Linear(16, 16), activation(),
+                              torch.nn.Linear(16, 5))
+    for m in (3, 40, 257):
+        x, w = torch.randn(m, 12), torch.randn(m, 2, 5)
+        for weights in (w, None):  # two weighted rows, or every row of the Jacobian
+            (q, jac), (cq, cjac) = sequential_jacobian(net, x, weights), compiled_sequential_jacobian(net, x, weights)
+            assert torch.equal(q, cq) and torch.equal(jac, cjac), (m, weights is None)
 
 
 @pytest.mark.parametrize("budget", [{"max_l0": 6}, {"max_l1": 2.5, "max_linf": 0.5}])

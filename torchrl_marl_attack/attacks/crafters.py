@@ -74,7 +74,7 @@ class CraftResult:
 
 
 def jacobian(q_fn: QFunction, x: torch.Tensor, index: torch.Tensor,
-             weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+             weights: torch.Tensor | None = None, compile: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Q-values [M, n] and their Jacobian dQ/dx [M, n, D] for independent samples.
 
     With ``weights`` [M, k, n], the ``k`` weighted sums of the Jacobian's rows
@@ -85,8 +85,11 @@ def jacobian(q_fn: QFunction, x: torch.Tensor, index: torch.Tensor,
     Uses ``q_fn.jacobian(x, index, weights)`` where the Q-function has one (analytic,
     fastest); otherwise one backward pass per row over the whole batch (samples do
     not interact), which measured faster than a ``vmap``-batched backward for a GRU.
+    With ``compile``, ``q_fn.compiled_jacobian`` where it has one: the same function through
+    ``torch.compile``, the same bits (the analytic Jacobians of :func:`stateless_q`'s Sequential and of
+    :meth:`~torchrl_marl_attack.modules.AgentQNetwork.agent_q_function` have one).
     """
-    analytic = getattr(q_fn, "jacobian", None)
+    analytic = (compile and getattr(q_fn, "compiled_jacobian", None)) or getattr(q_fn, "jacobian", None)
     if analytic is not None:
         q, jac = analytic(x, index, weights)
         return q.detach(), jac.detach()
@@ -143,15 +146,32 @@ def sequential_jacobian(net: torch.nn.Sequential, x: torch.Tensor,
         return h, jac
 
 
+_compiled_sequential = None
+
+
+def compiled_sequential_jacobian(net: torch.nn.Sequential, x: torch.Tensor, weights: torch.Tensor | None = None):
+    """:func:`sequential_jacobian` through ``torch.compile`` (once per process and network), dynamic in the
+    samples: the gates fused with their products, the matmuls MKL's as in eager mode, the same bits
+    (``tests/test_crafters.py``); 0.7x its time at 4096 inputs here. A network with a Tanh stays eager:
+    inductor's tanh is not eager's to the bit."""
+    global _compiled_sequential
+    if any(isinstance(m, torch.nn.Tanh) for m in net):
+        return sequential_jacobian(net, x, weights)
+    if _compiled_sequential is None:
+        _compiled_sequential = _compiled_in_rows(sequential_jacobian, rows=(1, 2))
+    return _compiled_sequential(net, x, weights)
+
+
 def reindex(q_fn: QFunction, rows: torch.Tensor) -> QFunction:
     """``q_fn`` seen through a subset: row ``k`` of the new index is sample ``rows[k]``."""
 
     def sub(x, index):
         return q_fn(x, rows[index])
 
-    analytic = getattr(q_fn, "jacobian", None)
-    if analytic is not None:
-        sub.jacobian = lambda x, index, weights=None: analytic(x, rows[index], weights)
+    for name in ("jacobian", "compiled_jacobian"):
+        analytic = getattr(q_fn, name, None)
+        if analytic is not None:
+            setattr(sub, name, lambda x, index, weights=None, analytic=analytic: analytic(x, rows[index], weights))
     if gradient_free(q_fn):
         sub.gradient_free = True
     return sub
@@ -647,7 +667,8 @@ class JSMA(Crafter):
             M = ta.shape[0]
             onehot = torch.zeros(M, n, dtype=x0.dtype, device=x0.device).scatter_(1, ta[:, None], 1.0)
             others = (torch.ones_like(onehot) if legal is None else legal.to(x0.dtype)) - onehot
-            q, grads = jacobian(q_fn, xa, active, torch.stack([onehot, others], dim=1))  # [M, n], [M, 2, D]
+            q, grads = jacobian(q_fn, xa, active, torch.stack([onehot, others], dim=1),  # [M, n], [M, 2, D]
+                                compile=self.compile)
             won = legal_argmax(q, legal) == ta
             keep = ~won & (its < self.max_iter)
             if self.max_l1 is not None:  # a step adds up to 2 theta to the L1 norm

@@ -45,7 +45,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
-from torchrl_marl_attack.attacks.crafters import Crafter, has_sequential_jacobian, reindex, sequential_jacobian
+from torchrl_marl_attack.attacks.crafters import (Crafter, compiled_sequential_jacobian, has_sequential_jacobian, reindex,
+                                                 sequential_jacobian)
 from torchrl_marl_attack.attacks.targets import TARGET_KEY, TargetPolicy, _check_victim
 
 __all__ = ["ObservationAttack", "AttackOutcome", "make_observation_attack_policy", "stateless_q"]
@@ -63,6 +64,7 @@ def stateless_q(network: torch.nn.Module) -> Callable:
 
     if has_sequential_jacobian(network):
         q_fn.jacobian = lambda x, index, weights=None: sequential_jacobian(network, x, weights)
+        q_fn.compiled_jacobian = lambda x, index, weights=None: compiled_sequential_jacobian(network, x, weights)
 
     def victim_q(tensordict):
         return q_fn
