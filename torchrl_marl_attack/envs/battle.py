@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import torch
 
-from torchrl_marl_attack.envs.eager_ops import eager_norm, eager_sqrt
+from torchrl_marl_attack.envs.eager_ops import eager_norm, eager_sqrt, eager_sum_last
 from torchrl_marl_attack.envs.maps import MapSpec, get_map
 from torchrl_marl_attack.envs.units import get_unit_type
 
@@ -725,13 +725,17 @@ def _sum_over_units(t: torch.Tensor) -> torch.Tensor:
     Torch sums an innermost dimension of n >= lanes (8 for AVX2) floats as: the
     elements past the last full vector first, then each lane's own sum in lane order;
     over 5 vectors it adds in more accumulators. Where that order is not verified, the
-    battle-major sum itself (a transposing copy).
+    battle-major sum itself (a transposing copy), eager's kernel also in a compiled step
+    (inductor sums in its own order: on AVX512 a compiled battle diverged from the eager one
+    before this, ``tests/test_battle.py``).
     """
     n = t.shape[1]
     lanes = _INNER_SUM_LANES.get(_CAPABILITY) if t.device.type == "cpu" else None
     if lanes is None or not lanes <= n < 5 * lanes or (not torch.compiler.is_compiling()
                                                          and t.numel() < _BIT_MASK_MIN_NUMEL):
-        return t.permute(2, 0, 1).contiguous().sum(2).t()
+        battle_major = t.permute(2, 0, 1).contiguous()
+        total = eager_sum_last(battle_major) if torch.compiler.is_compiling() else battle_major.sum(2)
+        return total.t()
     full = n // lanes * lanes
     vector = [t[:, k] for k in range(lanes)]
     for start in range(lanes, full, lanes):
