@@ -256,9 +256,14 @@ def test_trajectory_digest_repeats_and_tells_other_battles_apart():
 # The battle's trajectories as of version 0.5 (seed 0 of the eval stream, 16 battles, 120 steps of random legal
 # actions, resets included), per torch build and CPU vector width: a faster step must keep them bit for bit
 # (issue 16) or explain the change. Other builds or CPUs round differently; they skip rather than guess.
-# AVX2: recorded in session 13 and equal at the commit that stored the AVX512 one (7fe2dd1, run on AVX2).
-STORED_DIGESTS = {("2.13.0+cpu", "AVX512"): "841a9fe25a0073549924721906753882c0da398c65ec08f6e8086b54b11b5df5",
-                  ("2.13.0+cpu", "AVX2"): "e5cb3b86d2aaad7d90c0bbd9a04a44134d778defd39b15cb1e94564cfe5719c4"}
+# AVX2: recorded in session 13 and equal at the commit that stored the first AVX512 one (7fe2dd1, run on AVX2).
+# AVX512 has two: the first from an earlier session's machine; an AMD EPYC AVX512 machine (session 18) gives the
+# AVX2 digest, at 7fe2dd1 and every commit since (what rounds differently between those two CPUs is not known).
+# Any other digest on these builds is a change of the battle.
+_AVX2_DIGEST = "e5cb3b86d2aaad7d90c0bbd9a04a44134d778defd39b15cb1e94564cfe5719c4"
+STORED_DIGESTS = {("2.13.0+cpu", "AVX512"): {"841a9fe25a0073549924721906753882c0da398c65ec08f6e8086b54b11b5df5",
+                                             _AVX2_DIGEST},
+                  ("2.13.0+cpu", "AVX2"): {_AVX2_DIGEST}}
 
 
 def test_the_battle_replays_the_stored_trajectories_bit_for_bit():
@@ -275,4 +280,4 @@ def test_the_battle_replays_the_stored_trajectories_bit_for_bit():
                                    steps=120)
     finally:
         torch.set_num_threads(threads)
-    assert digest == STORED_DIGESTS[key]
+    assert digest in STORED_DIGESTS[key], f"{digest} is none of the digests stored for {key}"
