@@ -86,8 +86,9 @@ def jacobian(q_fn: QFunction, x: torch.Tensor, index: torch.Tensor,
     fastest); otherwise one backward pass per row over the whole batch (samples do
     not interact), which measured faster than a ``vmap``-batched backward for a GRU.
     With ``compile``, ``q_fn.compiled_jacobian`` where it has one: the same function through
-    ``torch.compile``, the same bits (the analytic Jacobians of :func:`stateless_q`'s Sequential and of
-    :meth:`~torchrl_marl_attack.modules.AgentQNetwork.agent_q_function` have one).
+    ``torch.compile``, the same bits (:func:`stateless_q`'s ReLU Sequential has one; the GRU agent
+    network's :meth:`~torchrl_marl_attack.modules.AgentQNetwork.agent_q_function` has only the eager
+    ``jacobian``: compiling it is not done).
     """
     analytic = (compile and getattr(q_fn, "compiled_jacobian", None)) or getattr(q_fn, "jacobian", None)
     if analytic is not None:
