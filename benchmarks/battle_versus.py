@@ -7,7 +7,8 @@ Loads ``torchrl_marl_attack/envs/battle.py`` and ``observations.py`` of REF (``g
 their own, next to this checkout's, and plays the same 2s3z battles with both from the same generator
 states, alternating which goes first each step: one torch thread, uniformly random legal actions,
 finished battles reset in place, then the action mask, the observations and the global state of every
-battle (what ``CombatEnv`` computes per step, without TorchRL's tensordict work around it). Prints the
+battle (what ``CombatEnv`` computes per step, without TorchRL's tensordict work around it; through
+``observations.features`` where the module has it, as the env does). Prints the
 median ms per step of each, their ratio, and whether every observation and state was bit for bit the
 same (exit 1 if not). REF's battle.py must import nothing of the package but ``envs.maps`` and
 ``envs.units`` (true up to at least ac22495).
@@ -60,6 +61,8 @@ def one_step(observations, battle, generator):
     battle.step(actions, validate=False)
     if battle.finished.any():
         battle.reset(battle.finished)
+    if hasattr(observations, "features"):  # since session 18: the three from shared unit-major intermediates
+        return observations.features(battle, True, True)
     dist = battle.distances()
     mask = battle.action_mask(dist)
     return mask, observations.observe(battle, True, True, dist=dist, mask=mask), observations.global_state(battle)

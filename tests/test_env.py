@@ -6,7 +6,7 @@ from torchrl.envs.utils import check_env_specs
 
 import torchrl_marl_attack as tma
 from torchrl_marl_attack.envs.battle import Battle
-from torchrl_marl_attack.envs.observations import ObservationLayout, global_state, observe
+from torchrl_marl_attack.envs.observations import ObservationLayout, features, global_state, observe
 from torchrl_marl_attack.modules import RandomLegalPolicy
 
 SMAC_SIZES = {  # map: (obs without extras, state) as SMAC reports them
@@ -62,6 +62,26 @@ def test_observation_features_from_known_positions():
     assert obs.abs().max() <= 1.0
     b.alive[0, 0] = False
     assert observe(b, last_action=False, agent_id=False)[0, 0].abs().sum() == 0  # the dead see nothing
+
+
+def test_features_are_the_mask_observations_and_state_of_every_battle_and_of_a_view():
+    from torchrl_marl_attack.modules.heuristic import sample_legal
+
+    b = Battle("3s5z", batch_size=9, seed=2)
+    b.reset()
+    g = torch.Generator().manual_seed(0)
+    for _ in range(25):  # some units dead, some out of sight
+        b.step(sample_legal(b.action_mask(), g))
+    assert not b.alive.all()
+    for battles in (b, b.select(torch.tensor([1, 4, 8]))):
+        mask, obs, state = features(battles, last_action=True, agent_id=False)
+        assert torch.equal(mask, battles.action_mask())
+        assert torch.equal(obs, observe(battles, True, False)) and torch.equal(obs, observe(battles, True, False, mask=mask))
+        assert torch.equal(state, global_state(battles))
+        assert obs.shape == (battles.batch_size, b.n_agents, ObservationLayout.for_battle(b, True, False).size)
+    # a view's features are those of its battles in the whole batch
+    sub = features(b.select(torch.tensor([1, 4, 8])))
+    assert all(torch.equal(x, y[[1, 4, 8]]) for x, y in zip(sub, features(b)))
 
 
 def test_state_layout():

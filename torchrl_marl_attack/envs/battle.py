@@ -316,17 +316,33 @@ class Battle:
         where the point ``move_amount / 2`` away is on the field, and attack each
         live enemy within ``shoot_range``.
         """
-        A = self.n_agents
         if dist is None:
             dist = self.distances()
-        alive = self.alive[:, :A]
-        probe = self.pos[:, :A, None, :] + self.move_directions * (self.config.move_amount / 2)
-        can_move = ((probe >= 0) & (probe <= self.field_size)).all(-1)  # [B, A, 4]
-        can_attack = (dist[:, :A, A:] <= self.config.shoot_range) & self.alive[:, None, A:]
-        mask = torch.cat(
-            [(~alive)[..., None], alive[..., None], can_move & alive[..., None], can_attack & alive[..., None]],
-            dim=-1,
-        )
+        return battle_major(self.unit_major_action_mask(self.observer_distances(dist)))
+
+    def observer_distances(self, dist: torch.Tensor | None = None) -> torch.Tensor:
+        """Each ally's distances to every unit, unit-major: [n_agents, U, B] (``dist``: :meth:`distances`)."""
+        if dist is None:
+            dist = self.distances()
+        return dist[:, : self.n_agents].permute(1, 2, 0).contiguous()
+
+    def unit_major_action_mask(self, observer_dist: torch.Tensor) -> torch.Tensor:
+        """:meth:`action_mask` unit-major, [n_agents, n_actions, B], from :meth:`observer_distances`.
+
+        Why unit-major: torch's CPU loops run along the innermost dimension, and with the
+        battles there every broadcast over agents and units runs whole rows (see :meth:`_advance`).
+        """
+        A, B = self.n_agents, self.batch_size
+        alive = self.alive.t().contiguous()
+        alive_a = alive[:A]
+        x, y = self.pos[:, :A].permute(2, 1, 0)  # [A, B] each
+        step = self.move_directions * (self.config.move_amount / 2)  # [4, 2], the probe's offsets
+        px, py = x[:, None] + step[:, 0, None], y[:, None] + step[:, 1, None]  # [A, 4, B]
+        mask = torch.empty(A, self.n_actions, B, dtype=torch.bool, device=self.device)
+        mask[:, 0] = ~alive_a
+        mask[:, 1] = alive_a
+        mask[:, 2:6] = (px >= 0) & (px <= self.field_size[0]) & (py >= 0) & (py <= self.field_size[1]) & alive_a[:, None]
+        mask[:, 6:] = (observer_dist[:, A:] <= self.config.shoot_range) & alive[None, A:] & alive_a[:, None]
         return mask
 
     # ------------------------------------------------------------------ step
@@ -748,6 +764,12 @@ def _sum_over_units(t: torch.Tensor) -> torch.Tensor:
     return total
 
 
+def battle_major(t: torch.Tensor) -> torch.Tensor:
+    """A unit-major [n, k, B] tensor as [B, n, k], by one 2-D transposing copy (about 4x a plain copy's time)."""
+    n, k, B = t.shape
+    return torch.empty(B, n * k, dtype=t.dtype, device=t.device).copy_(t.reshape(n * k, B).t()).view(B, n, k)
+
+
 def _pairwise_distances(pos: torch.Tensor) -> torch.Tensor:
     """[B, U, 2] -> [B, U, U] Euclidean distances, on x and y planes."""
     x, y = pos[..., 0], pos[..., 1]
@@ -777,3 +799,5 @@ class BattleView:
 
     distances = Battle.distances
     action_mask = Battle.action_mask
+    observer_distances = Battle.observer_distances
+    unit_major_action_mask = Battle.unit_major_action_mask

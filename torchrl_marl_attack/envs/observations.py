@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import torch
 
-from torchrl_marl_attack.envs.battle import Battle
+from torchrl_marl_attack.envs.battle import Battle, battle_major
 
-__all__ = ["ObservationLayout", "observe", "global_state", "state_size"]
+__all__ = ["ObservationLayout", "observe", "global_state", "state_size", "features"]
 
 
 @dataclass(frozen=True)
@@ -114,91 +114,112 @@ def observe(
 ) -> torch.Tensor:
     """Every ally's observation, [B, n_agents, obs_dim], values in [-1, 1].
 
-    ``dist`` and ``mask`` may be passed when the caller has them already. Each
-    feature is computed as a contiguous [B, A, K] plane and every block is
-    interleaved into the output with one copy: writing 1-wide strided slices
-    feature by feature is several times slower.
+    ``dist`` (:meth:`Battle.distances`) and ``mask`` (:meth:`Battle.action_mask`) may be
+    passed when the caller has them already; :func:`features` computes the masks, the
+    observations and the state together.
+    """
+    observer_dist = battle.observer_distances(dist)
+    mask = battle.unit_major_action_mask(observer_dist) if mask is None else mask.permute(1, 2, 0).contiguous()
+    return battle_major(_unit_major_observations(battle, observer_dist, mask, last_action, agent_id))
+
+
+def features(battle: Battle, last_action: bool = True, agent_id: bool = True):
+    """``(action_mask, observations, state)`` of every battle: :meth:`Battle.action_mask`,
+    :func:`observe` and :func:`global_state`, from one set of unit-major intermediates.
+
+    Example:
+        >>> from torchrl_marl_attack.envs import Battle
+        >>> mask, obs, state = features(Battle("2s3z", batch_size=4))
+        >>> mask.shape, obs.shape, state.shape
+        (torch.Size([4, 5, 11]), torch.Size([4, 5, 96]), torch.Size([4, 120]))
+    """
+    observer_dist = battle.observer_distances()
+    mask = battle.unit_major_action_mask(observer_dist)
+    obs = _unit_major_observations(battle, observer_dist, mask, last_action, agent_id)
+    return battle_major(mask), battle_major(obs), global_state(battle)
+
+
+def _unit_major_observations(battle: Battle, d: torch.Tensor, mask: torch.Tensor, last_action: bool,
+                             agent_id: bool) -> torch.Tensor:
+    """:func:`observe` unit-major, [n_agents, obs_dim, B], from :meth:`Battle.observer_distances` ``d`` and
+    :meth:`Battle.unit_major_action_mask` ``mask``.
+
+    Why unit-major: torch's CPU loops run along the innermost dimension, so with the battles
+    outermost every broadcast over agents and units ran loops of 5-10 elements and the
+    interleaving copies were strided (the reason of the battle's unit-major step); written with
+    the battles innermost, the features cost one transposing copy at the end. Every value comes
+    from the same elementwise expression as before, the same bits (``tests/test_env.py``).
     """
     A, E, B = battle.n_agents, battle.n_enemies, battle.batch_size
     sight = battle.config.sight_range
     dev = battle.device
-    if dist is None:
-        dist = battle.distances()
-    if mask is None:
-        mask = battle.action_mask(dist)
-    alive = battle.alive
-    alive_a = alive[:, :A]
-    hp = battle.health / battle.max_health
-    sh = battle.shield / battle.max_shield.clamp(min=1e-6)
     ally_shield, enemy_shield = battle.ally_shield, battle.enemy_shield
     T = len(battle.map.unit_types) if len(battle.map.unit_types) > 1 else 0
     fe, fa, fo = 5 + enemy_shield + T, 5 + ally_shield + T, 1 + ally_shield + T
     base = 4 + E * fe + (A - 1) * fa + fo
     size = base + (battle.n_actions if last_action else 0) + (A if agent_id else 0)
-    out = torch.empty(B, A, size, device=dev)
-    x, y = battle.pos[..., 0], battle.pos[..., 1]
-    xa, ya = x[:, :A, None], y[:, :A, None]
-    out[..., 0:4] = mask[..., 2:6] & alive_a[..., None]
+    xy = battle.pos.permute(2, 1, 0).contiguous()  # [2, U, B]
+    alive = battle.alive.t().contiguous()
+    alive_a = alive[:A]
+    hp = battle.health.t().contiguous() / battle.max_health[:, None]
+    sh = battle.shield.t().contiguous() / battle.max_shield.clamp(min=1e-6)[:, None]
+    out = torch.empty(A, size, B, device=dev)
+    out[:, 0:4] = mask[:, 2:6] & alive_a[:, None]
 
-    # enemies: planes [K, B, A, E]; zero beyond sight or dead
-    planes = torch.empty(fe, B, A, E, device=dev)
-    d_e = dist[:, :A, A:]
-    planes[0] = mask[..., 6:]
-    torch.div(d_e, sight, out=planes[1])
-    torch.div(x[:, None, A:] - xa, sight, out=planes[2])
-    torch.div(y[:, None, A:] - ya, sight, out=planes[3])
-    planes[4] = hp[:, None, A:]
+    # enemies: [A, E, feature, B]; zero beyond sight or dead
+    block = out[:, 4 : 4 + E * fe].view(A, E, fe, B)
+    d_e = d[:, A:]
+    block[:, :, 0] = mask[:, 6:]
+    torch.div(d_e, sight, out=block[:, :, 1])
+    torch.div(xy[:, None, A:] - xy[:, :A, None], sight, out=block[:, :, 2:4].permute(2, 0, 1, 3))  # dx, dy
+    block[:, :, 4] = hp[None, A:]
     k = 5
     if enemy_shield:
-        planes[5] = sh[:, None, A:]
+        block[:, :, 5] = sh[None, A:]
         k = 6
     if T:
-        planes[k : k + T] = torch.nn.functional.one_hot(battle.type_index[A:], T).float().T[:, None, None, :]
-    planes.mul_((d_e < sight) & alive[:, None, A:] & alive_a[..., None])
-    out[..., 4 : 4 + E * fe].unflatten(-1, (E, fe)).copy_(planes.permute(1, 2, 3, 0))
+        block[:, :, k : k + T] = torch.nn.functional.one_hot(battle.type_index[A:], T).float()[None, :, :, None]
+    visible = (d_e < sight) & alive[None, A:] & alive_a[:, None]
+    block.mul_(visible[:, :, None].to(block.dtype))  # x * 1.0 or x * 0.0, as x * True / False gives
 
-    # other allies, in agent order without the observer: planes [K, B, A, A-1]
+    # other allies, in agent order without the observer: [A, A-1, feature, B]
     if A > 1:
-        others = battle._other_allies
-        flat = others.flatten()
-        pick = lambda t: t.index_select(1, flat).view(B, A, A - 1)  # noqa: E731
-        planes = torch.empty(fa, B, A, A - 1, device=dev)
-        d_o = dist[:, :A, :A].gather(2, others.expand(B, A, A - 1))
-        planes[0] = 1.0
-        torch.div(d_o, sight, out=planes[1])
-        torch.div(pick(x[:, :A]) - xa, sight, out=planes[2])
-        torch.div(pick(y[:, :A]) - ya, sight, out=planes[3])
-        planes[4] = pick(hp[:, :A])
+        others = battle._other_allies  # [A, A-1]
+        block = out[:, 4 + E * fe : base - fo].view(A, A - 1, fa, B)
+        d_o = d[:, :A].gather(1, others[..., None].expand(A, A - 1, B))
+        block[:, :, 0] = 1.0
+        torch.div(d_o, sight, out=block[:, :, 1])
+        torch.div(xy[:, others] - xy[:, :A, None], sight, out=block[:, :, 2:4].permute(2, 0, 1, 3))
+        block[:, :, 4] = hp[others]
         k = 5
         if ally_shield:
-            planes[5] = pick(sh[:, :A])
+            block[:, :, 5] = sh[others]
             k = 6
         if T:
             types = torch.nn.functional.one_hot(battle.type_index[:A], T).float()
-            planes[k : k + T] = types[others].permute(2, 0, 1)[:, None]
-        planes.mul_((d_o < sight) & pick(alive_a) & alive_a[..., None])
-        out[..., 4 + E * fe : base - fo].unflatten(-1, (A - 1, fa)).copy_(planes.permute(1, 2, 3, 0))
+            block[:, :, k : k + T] = types[others][..., None]
+        visible = (d_o < sight) & alive[others] & alive_a[:, None]
+        block.mul_(visible[:, :, None].to(block.dtype))
 
     # own features
-    planes = torch.empty(fo, B, A, device=dev)
-    planes[0] = hp[:, :A]
+    block = out[:, base - fo : base]
+    block[:, 0] = hp[:A]
     k = 1
     if ally_shield:
-        planes[1] = sh[:, :A]
+        block[:, 1] = sh[:A]
         k = 2
     if T:
-        planes[k : k + T] = torch.nn.functional.one_hot(battle.type_index[:A], T).float().T[:, None, :]
-    planes.mul_(alive_a)
-    out[..., base - fo : base].copy_(planes.permute(1, 2, 0))
+        block[:, k : k + T] = torch.nn.functional.one_hot(battle.type_index[:A], T).float()[:, :, None]
+    block.mul_(alive_a[:, None].to(block.dtype))
 
     c = base
     if last_action:
-        block = out[..., c : c + battle.n_actions]
+        block = out[:, c : c + battle.n_actions]
         block.zero_()
-        block.scatter_(-1, battle.last_action[..., None], 1.0)
+        block.scatter_(1, battle.last_action.t()[:, None], 1.0)
         c += battle.n_actions
     if agent_id:
-        out[..., c : c + A] = torch.eye(A, device=dev)
+        out[:, c : c + A] = torch.eye(A, device=dev)[..., None]
     return out
 
 
@@ -216,25 +237,42 @@ def global_state(battle: Battle) -> torch.Tensor:
 
     Allies: health, weapon cooldown, x and y relative to the centre (divided by the
     field size), [shield], [unit type]; enemies: health, x, y, [shield], [unit type];
-    then every ally's last action one-hot.
+    then every ally's last action one-hot. Written unit-major and transposed once (see
+    :func:`features`).
     """
-    A, B = battle.n_agents, battle.batch_size
-    hp = battle.health / battle.max_health
-    sh = battle.shield / battle.max_shield.clamp(min=1e-6)
-    rel = (battle.pos - battle.field_size / 2) / battle.field_size
-    cd = battle.cooldown / battle.max_cooldown
-    alive = battle.alive[..., None].float()
-    ally = [hp[:, :A, None], cd[:, :A, None], rel[:, :A]]
-    enemy = [hp[:, A:, None], rel[:, A:]]
-    if battle.ally_shield:
-        ally.append(sh[:, :A, None])
-    if battle.enemy_shield:
-        enemy.append(sh[:, A:, None])
-    t_a, t_e = _type_one_hot(battle, slice(0, A)), _type_one_hot(battle, slice(A, None))
-    if t_a is not None:
-        ally.append(t_a.expand(B, A, -1))
-        enemy.append(t_e.expand(B, battle.n_enemies, -1))
-    ally = torch.cat(ally, -1) * alive[:, :A]
-    enemy = torch.cat(enemy, -1) * alive[:, A:]
-    last = torch.nn.functional.one_hot(battle.last_action, battle.n_actions).float()
-    return torch.cat([ally.flatten(1), enemy.flatten(1), last.flatten(1)], -1)
+    A, E, B = battle.n_agents, battle.n_enemies, battle.batch_size
+    T = len(battle.map.unit_types) if len(battle.map.unit_types) > 1 else 0
+    ally_shield, enemy_shield = int(battle.ally_shield), int(battle.enemy_shield)
+    fa, fe = 4 + ally_shield + T, 3 + enemy_shield + T
+    out = torch.empty(state_size(battle), B, device=battle.device)
+    hp = battle.health.t().contiguous() / battle.max_health[:, None]
+    sh = battle.shield.t().contiguous() / battle.max_shield.clamp(min=1e-6)[:, None]
+    centre, size = battle.field_size / 2, battle.field_size
+    x, y = battle.pos.permute(2, 1, 0)
+    rx, ry = (x - centre[0]) / size[0], (y - centre[1]) / size[1]
+    alive = battle.alive.t().to(out.dtype)
+    types = torch.nn.functional.one_hot(battle.type_index, T).float()[..., None] if T else None
+
+    ally = out[: A * fa].view(A, fa, B)
+    ally[:, 0] = hp[:A]
+    ally[:, 1] = battle.cooldown[:, :A].t().contiguous() / battle.max_cooldown[:A, None]
+    ally[:, 2], ally[:, 3] = rx[:A], ry[:A]
+    if ally_shield:
+        ally[:, 4] = sh[:A]
+    if T:
+        ally[:, 4 + ally_shield :] = types[:A]
+    ally.mul_(alive[:A, None])
+
+    enemy = out[A * fa : A * fa + E * fe].view(E, fe, B)
+    enemy[:, 0] = hp[A:]
+    enemy[:, 1], enemy[:, 2] = rx[A:], ry[A:]
+    if enemy_shield:
+        enemy[:, 3] = sh[A:]
+    if T:
+        enemy[:, 3 + enemy_shield :] = types[A:]
+    enemy.mul_(alive[A:, None])
+
+    last = out[A * fa + E * fe :].view(A, battle.n_actions, B)
+    last.zero_()
+    last.scatter_(1, battle.last_action.t()[:, None], 1.0)
+    return battle_major(out[None]).view(B, -1)

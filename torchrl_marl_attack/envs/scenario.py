@@ -86,7 +86,7 @@ from vmas.simulator.environment import Environment
 from vmas.simulator.scenario import BaseScenario
 
 from torchrl_marl_attack.envs.battle import Battle, BattleConfig
-from torchrl_marl_attack.envs.observations import ObservationLayout, global_state, observe
+from torchrl_marl_attack.envs.observations import ObservationLayout, features
 
 __all__ = ["CombatScenario", "CombatWorld"]
 
@@ -265,10 +265,10 @@ class CombatScenario(BaseScenario):
             return
         view = b.select(index)
         dist = view.distances()
-        sub_mask = view.action_mask(dist)
-        self.obs = self.obs.index_put((index,), observe(view, self.last_action_obs, self.agent_id_obs, dist, sub_mask))
+        sub_mask, sub_obs, sub_state = features(view, self.last_action_obs, self.agent_id_obs)
+        self.obs = self.obs.index_put((index,), sub_obs)
         self.mask = self.mask.index_put((index,), sub_mask)
-        self.state = self.state.index_put((index,), global_state(view))
+        self.state = self.state.index_put((index,), sub_state)
         b._distance_cache = (b.pos, b.pos._version, before.index_put((index,), dist))
         self._sync_vmas_positions()
 
@@ -349,10 +349,7 @@ class CombatScenario(BaseScenario):
     def _refresh(self) -> None:
         """Recomputes the cached observations, masks and state of every battle."""
         b = self.battle
-        dist = b.distances()
-        self.mask = b.action_mask(dist)
-        self.obs = observe(b, self.last_action_obs, self.agent_id_obs, dist=dist, mask=self.mask)
-        self.state = global_state(b)
+        self.mask, self.obs, self.state = features(b, self.last_action_obs, self.agent_id_obs)
         self._sync_vmas_positions()
 
     def _sync_vmas_positions(self) -> None:
