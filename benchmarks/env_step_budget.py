@@ -36,6 +36,7 @@ import sys
 import time
 
 import torch
+from tensordict import TensorDict
 from torchrl.envs import EnvBase
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
@@ -83,8 +84,6 @@ class FloorEnv(EnvBase):
         return self._td(agents, state, won, reward=True)
 
     def _td(self, agents, state, won, reward):
-        from tensordict import TensorDict
-
         out = {"agents": agents, "state": state, "battle_won": won, "done": self._false, "terminated": self._false,
                "truncated": self._false}
         if reward:

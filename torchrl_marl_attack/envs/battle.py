@@ -749,8 +749,8 @@ def _sum_over_units(t: torch.Tensor) -> torch.Tensor:
     lanes = _INNER_SUM_LANES.get(_CAPABILITY) if t.device.type == "cpu" else None
     if lanes is None or not lanes <= n < 5 * lanes or (not torch.compiler.is_compiling()
                                                          and t.numel() < _BIT_MASK_MIN_NUMEL):
-        battle_major = t.permute(2, 0, 1).contiguous()
-        total = eager_sum_last(battle_major) if torch.compiler.is_compiling() else battle_major.sum(2)
+        per_battle = t.permute(2, 0, 1).contiguous()
+        total = eager_sum_last(per_battle) if torch.compiler.is_compiling() else per_battle.sum(2)
         return total.t()
     full = n // lanes * lanes
     vector = [t[:, k] for k in range(lanes)]
