@@ -22,7 +22,8 @@ from importlib import resources
 import torch
 from safetensors.torch import load_file, safe_open, save_file
 
-from torchrl_marl_attack.modules.qnet import AgentQNetwork, make_mixer
+from torchrl_marl_attack.modules.qnet import AgentQNetwork, make_mixer, make_team_policy, team_env, team_env_transforms
+from torchrl_marl_attack.teams.protocol import TeamProtocol, state_fingerprint
 from torchrl_marl_attack.utils import atomic_write
 
 __all__ = ["Team", "save_team", "load_team", "env_for_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary", "JointAdversaryNetwork",
@@ -41,16 +42,55 @@ class CheckpointMismatchError(ValueError):
 
 
 @dataclass
-class Team:
-    """A trained team: the shared agent network, its mixer, and the checkpoint metadata."""
+class Team(TeamProtocol):
+    """A team of this project's checkpoints: the shared agent network (pymarl's GRU ``RNNAgent``), its
+    mixer, and the checkpoint metadata; one implementation of the team protocol
+    (:class:`~torchrl_marl_attack.teams.TeamProtocol`)."""
 
     qnet: AgentQNetwork
     mixer: torch.nn.Module
     metadata: dict = field(default_factory=dict)
+    label: str = "team"
 
     @property
     def map_name(self) -> str:
         return self.metadata["map"]
+
+    @property
+    def n_agents(self) -> int:
+        return self.qnet.n_agents
+
+    @property
+    def n_actions(self) -> int:
+        return self.qnet.n_actions
+
+    @property
+    def recurrent(self) -> bool:
+        return self.qnet.recurrent
+
+    def policy(self):
+        """:func:`~torchrl_marl_attack.modules.make_team_policy`: the Q-network, then the masked greedy action."""
+        return make_team_policy(self.qnet)
+
+    def env_transforms(self) -> list:
+        return list(team_env_transforms(self.qnet))
+
+    def wrap_env(self, env):
+        """:func:`~torchrl_marl_attack.modules.team_env`: ``InitTracker`` and the GRU state's primer."""
+        return team_env(env, self.qnet)
+
+    def q_function(self, tensordict, agent: int):
+        """:meth:`~torchrl_marl_attack.modules.AgentQNetwork.agent_q_function` (its analytic Jacobian)."""
+        return self.qnet.agent_q_function(tensordict, agent)
+
+    def check_env(self, env) -> None:
+        check_compatible(self.metadata, env, self.label)
+
+    def modules(self) -> list:
+        return [self.qnet, self.mixer]
+
+    def fingerprint(self) -> str:
+        return state_fingerprint(self.qnet, self.mixer)
 
 
 def _versions() -> dict:

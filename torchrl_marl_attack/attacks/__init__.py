@@ -20,6 +20,7 @@ from torchrl_marl_attack.attacks.factory import (
 )
 from torchrl_marl_attack.attacks.spec import THREAT_MODELS, AttackSpec, check_victim, threat_model
 from torchrl_marl_attack.attacks.build import build_attack_policy
+from torchrl_marl_attack.attacks.transform import ObservationAttackTransform
 from torchrl_marl_attack.attacks.targets import (
     TARGET_KEY,
     VICTIM_MASK_KEY,
@@ -34,4 +35,4 @@ from torchrl_marl_attack.attacks.targets import (
 __all__ = ["CRAFTER_OPTIONS", "CRAFTERS", "make_crafter", "FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
            "make_observation_attack_policy", "stateless_q", "TARGET_POLICIES", "make_direct_control_policy", "make_target_policy", "TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
            "TargetPolicy", "VICTIM_MASK_KEY", "THREAT_MODELS", "threat_model",
-           "AttackSpec", "build_attack_policy", "check_victim", "check_crafter_options"]
+           "AttackSpec", "build_attack_policy", "ObservationAttackTransform", "check_victim", "check_crafter_options"]

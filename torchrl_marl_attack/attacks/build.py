@@ -14,7 +14,7 @@ from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_contro
 from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
 from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
 from torchrl_marl_attack.envs.tasks import observation_bounds
-from torchrl_marl_attack.modules.qnet import make_team_policy
+from torchrl_marl_attack.teams.protocol import TeamMismatchError
 from torchrl_marl_attack.pretrained import (
     PRETRAINED_ADVERSARIES,
     adversary_budget,
@@ -24,7 +24,7 @@ from torchrl_marl_attack.pretrained import (
     shipped_adversary_name,
 )
 
-__all__ = ["build_attack_policy"]
+__all__ = ["build_attack_policy", "check_team_access"]
 
 
 def _absent_agents(env) -> tuple:
@@ -52,7 +52,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
       with the crafter (built with ``env.layout``, for ``continuous_only``) and the
       victim's Q-function as ``spec.access`` allows
       (:mod:`~torchrl_marl_attack.attacks.access`): ``white_box``
-      ``team.qnet.agent_q_function(td, victim)``; ``queries`` the same behind a
+      ``team.q_function(td, victim)``; ``queries`` the same behind a
       :class:`~torchrl_marl_attack.attacks.access.QueryAccess` (values only, queries
       counted); ``transfer`` the surrogate team's (loaded with ``env``: another map or
       size is refused), whose GRU state a
@@ -81,7 +81,9 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
 
     Args:
         spec: the attack (a dict is read with :meth:`AttackSpec.from_dict`).
-        team: a :class:`~torchrl_marl_attack.pretrained.Team` that fits ``env``.
+        team: a team of the protocol (:class:`~torchrl_marl_attack.teams.TeamProtocol`: this project's
+            :class:`~torchrl_marl_attack.pretrained.Team`, a :class:`~torchrl_marl_attack.teams.TorchRLTeam`, ...)
+            that fits ``env``.
         env: the raw :class:`~torchrl_marl_attack.envs.CombatEnv` the battles run in
             (not the :func:`~torchrl_marl_attack.modules.team_env` wrapper: its battle
             config, layout and map are read).
@@ -118,11 +120,12 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
         return make_direct_control_policy(team, None)
     if spec.threat == "perturb":  # the crafter before any adversary is loaded
         crafter = make_crafter(spec.crafter, layout=env.layout, bounds=observation_bounds(env), **spec.crafter_options)
+        check_team_access(spec, team)
     if spec.aware is not None and detector is None:
         raise ValueError(f"aware={spec.aware}: the detector-aware attacker needs the defended team's detector "
                          f"(build_attack_policy(..., detector=...); in a grid or evaluate_attack, defence=...)")
     if spec.timing == "learned":  # an adversary trained under the budget decides when (one victim: AttackSpec)
-        team_policy = make_team_policy(team.qnet)
+        team_policy = team.policy()
         timed = _budgeted_target(spec, env, victim, device)
         if spec.threat == "direct":
             return TensorDictSequential(team_policy, timed, DirectControl(victim)).to(device)
@@ -133,7 +136,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
         check_victim(v, env.n_agents)
     joint = None
     if spec.target == "qmix_worst_joint" and len(victims) > 1:  # one joint target for the subset
-        joint = JointQMixWorst(team.mixer, victims)
+        joint = JointQMixWorst(team.require_mixer(f"target {spec.target!r}"), victims)
         targets = [JointTargetView(v, i, env.n_agents) for i, v in enumerate(victims)]
     elif spec.target in LEARNED_TARGETS and len(victims) > 1 and spec.adversary is not None:
         joint = _joint_adversary(spec, env, victims, device)  # one network picks the subset's joint target
@@ -145,7 +148,7 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
         from torchrl_marl_attack.defences.detector import DetectorAwareTarget
 
         targets = [DetectorAwareTarget(targets[0], detector, **spec.aware)]
-    team_policy = make_team_policy(team.qnet)
+    team_policy = team.policy()
     timing = None if spec.timing == "every" else AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
     first = (team_policy,) if timing is None else (team_policy, timing)
     first = first if joint is None else (*first, joint)
@@ -174,9 +177,23 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
     return TensorDictSequential(*first, several, team_policy, SeveralVictimsOutcome(victims), *after).to(device)
 
 
+def check_team_access(spec: AttackSpec, team) -> None:
+    """Refuses, by name, an observation attack the team cannot be given: white-box crafting on scores that do not
+    depend differentiably on the observation, a transfer attack on a team that is not one of this project's
+    checkpoints (its surrogate must be a replica of the same network)."""
+    if spec.access == "white_box" and not team.differentiable:
+        raise TeamMismatchError(f"white-box {spec.crafter!r} needs the gradient of team {team.label!r}'s scores, and "
+                                f"its module is not differentiable in the observation; use access='queries' (values "
+                                f"only) or a differentiable module")
+    if spec.access == "transfer" and not hasattr(team, "qnet"):
+        raise TeamMismatchError(f"access='transfer' needs a surrogate replica of the team's network; team "
+                                f"{team.label!r} is not one of this project's checkpoints, for which only white_box "
+                                f"and queries are available")
+
+
 def _victim_q(spec: AttackSpec, team, victim: int, crafter):
     """The victim's Q-function as the crafter may read it: the white box, or query-only access to it."""
-    white_box = lambda td: team.qnet.agent_q_function(td, victim)  # noqa: E731
+    white_box = lambda td: team.q_function(td, victim)  # noqa: E731
     if spec.access == "queries":
         return QueryAccess(white_box, feature_mask=crafter.feature_mask, **spec.access_options)
     return white_box

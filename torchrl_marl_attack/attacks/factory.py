@@ -13,7 +13,6 @@ from torchrl_marl_attack.attacks.targets import (
     RandomTarget,
     TargetPolicy,
 )
-from torchrl_marl_attack.modules.qnet import make_team_policy
 
 __all__ = ["TARGET_POLICIES", "CRAFTERS", "CRAFTER_OPTIONS", "make_target_policy", "make_direct_control_policy",
            "make_crafter", "check_crafter_options"]
@@ -27,7 +26,8 @@ def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=No
 
     Args:
         name: one of :data:`TARGET_POLICIES`.
-        team: a :class:`~torchrl_marl_attack.pretrained.Team` (its mixer serves QMIX Worst).
+        team: a team of the protocol (:class:`~torchrl_marl_attack.teams.TeamProtocol`); its mixer serves
+            QMIX Worst (a team without one is refused for it).
         victim: the attacked agent's index.
         n_agents: the team size (a victim outside it is refused).
         adversary: for ``"ow"`` / ``"owr"``, an
@@ -42,7 +42,7 @@ def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=No
     if name == "lw":
         return LocalWorstTarget(victim, n_agents)
     if name in ("qmix_worst", "qmix_worst_joint"):  # one victim: its joint action is its action
-        return QMixWorstTarget(team.mixer, victim, n_agents)
+        return QMixWorstTarget(team.require_mixer(f"target {name!r}"), victim, n_agents)
     if adversary is None:
         raise ValueError(f"target policy {name!r} needs a trained adversary checkpoint")
     if len(adversary.victims) > 1:
@@ -55,7 +55,7 @@ def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=No
 
 def make_direct_control_policy(team, target: TargetPolicy | None) -> TensorDictSequential:
     """The team's greedy policy, then (if ``target``) the victim's action overridden by it."""
-    policy = make_team_policy(team.qnet)
+    policy = team.policy()
     if target is None:
         return policy
     return TensorDictSequential(policy, target, DirectControl(target.victim))

@@ -27,8 +27,8 @@ from torchrl_marl_attack.defences.defence import Defence, flag_summary
 from torchrl_marl_attack.defences.detector import FLAG_KEY
 from torchrl_marl_attack.envs.maps import get_map
 from torchrl_marl_attack.evaluation import evaluate
-from torchrl_marl_attack.modules import team_env
-from torchrl_marl_attack.pretrained import env_for_team, load_team, read_metadata, resolve_team_path, trained_enemy_ai
+from torchrl_marl_attack.pretrained import env_for_team, trained_enemy_ai
+from torchrl_marl_attack.teams.resolve import team_source
 from torchrl_marl_attack.seeding import check_stream, seed_record
 from torchrl_marl_attack.utils import keep_freed_memory
 
@@ -44,16 +44,22 @@ def positive_int(value, name: str) -> int:
     return value
 
 
-def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parallel: int | None = None, seed: int = 0,
-                    stream: str | None = "report", device="cpu", threads: int | None = None, map_name: str | None = None,
-                    enemy_ai: str | None = None, defence=None, progress: bool = False) -> dict:
-    """Plays ``spec`` with the team checkpoint ``team`` over ``episodes`` battles; returns the summary.
+def evaluate_attack(spec: AttackSpec, team, *, task=None, episodes: int = 1000, parallel: int | None = None,
+                    seed: int = 0, stream: str | None = "report", device="cpu", threads: int | None = None,
+                    map_name: str | None = None, enemy_ai: str | None = None, defence=None,
+                    progress: bool = False) -> dict:
+    """Plays ``spec`` with ``team`` over ``episodes`` battles; returns the summary.
 
-    Every setting is checked before a network is loaded or a battle played.
+    Every setting is checked before a network is loaded or a battle played; a team given as a module
+    is checked against the env (its keys, the shape of its scores) before the first battle.
 
     Args:
         spec: the attack (a dict is read with :meth:`AttackSpec.from_dict`).
-        team: a team ``.safetensors`` path or ``"pretrained:NAME"``.
+        team: any form of ``team=`` (:mod:`torchrl_marl_attack.teams.resolve`): a team ``.safetensors``
+            path or ``"pretrained:NAME"``; a TorchRL / tensordict policy module (with ``task``); a
+            :class:`~torchrl_marl_attack.teams.TeamProtocol`; or ``{factory, weights, task, ...}``.
+        task: the task a team given as a module plays: a name (``"vmas:navigation"``) or
+            ``{"name", "max_steps", "kwargs"}`` (the arguments of :func:`~torchrl_marl_attack.envs.make_task_env`).
         episodes: battles; ``parallel`` of them at once (default: all).
         seed, stream: the battles are those of ``seed`` in seed stream ``stream``
             (:mod:`torchrl_marl_attack.seeding`; None: the raw seed, as in 0.2).
@@ -79,29 +85,30 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
     if threads is not None:
         torch.set_num_threads(positive_int(threads, "threads"))
     keep_freed_memory()  # the crafters' temporaries reuse freed memory (see its docstring)
-    path = resolve_team_path(team)
-    team_meta = read_metadata(path)
+    source = team_source(team, task=task)
+    team_meta = source.metadata
     if team_meta.get("task") is None:  # the battle: another map or scripted AI may be asked for
         map_name, enemy_ai = map_name or team_meta["map"], enemy_ai or trained_enemy_ai(team_meta)
         n_agents = get_map(map_name).n_agents  # an unknown map is refused here
     elif map_name not in (None, team_meta["map"]):
-        raise ValueError(f"map_name applies to the combat battle only; {team} was trained on {team_meta['map']!r}")
+        raise ValueError(f"map_name applies to the combat battle only; {source.label} was trained on {team_meta['map']!r}")
     elif spec.threat == "absent":
         raise ValueError(f"threat model 'absent' needs the combat battle (an agent dead from the start); "
-                         f"{team} plays {team_meta['map']!r}")
+                         f"{source.label} plays {team_meta['map']!r}")
     else:  # another task: env_for_team refuses the battle's options (enemy_ai)
-        map_name, n_agents = team_meta["map"], team_meta["qnet"]["n_agents"]
+        map_name, n_agents = team_meta["map"], team_meta.get("qnet", {}).get("n_agents")
     victim = check_victim(spec.victim, n_agents)
     absent = (victim,) if spec.threat == "absent" else ()
     env = env_for_team({**team_meta, "map": map_name}, num_envs=parallel, device=device, seed=seed, stream=stream,
                        absent_agents=absent, enemy_ai=enemy_ai)
-    loaded = load_team(path, env=env, device=device)  # refuses a checkpoint of another map
+    victim = check_victim(spec.victim, env.n_agents)
+    loaded = source.load(env=env, device=device)  # refuses a team of another map, keys or sizes
     watch = None if defence is None else defence.build(env, threat=spec.threat, device=device)  # foreign: refused
     detector = getattr(watch, "detector", watch)  # the quarantine's detector, or the detector itself
     policy = build_attack_policy(spec, loaded, env, device=device, detector=detector)  # spec.aware reads it
     policy = policy if watch is None else TensorDictSequential(policy, watch)
     start = time.perf_counter()
-    result = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress,
+    result = evaluate(loaded.wrap_env(env), policy, episodes=episodes, progress=progress,
                       record=[FLAG_KEY] if defence is not None else ())
     summary = result.summary()
     if defence is not None:
@@ -113,7 +120,7 @@ def evaluate_attack(spec: AttackSpec, team: str, *, episodes: int = 1000, parall
         counts = torch.histc(l1[l1 < L1_HIST_MAX], bins=len(edges) - 1, min=0, max=L1_HIST_MAX)
         summary["l1_histogram"] = {"edges": edges.tolist(), "counts": counts.long().tolist(),
                                    "above": int((l1 >= L1_HIST_MAX).sum())}
-    summary.update(checkpoint=str(team), map=map_name, enemy_ai=enemy_ai,
+    summary.update(checkpoint=source.label, map=map_name, enemy_ai=enemy_ai,
                    task={"has_win": env.task.has_win, "noop_means_dead": env.task.noop_means_dead}, seed=int(seed), device=str(device),
                    stream=stream, seeds=seeds, attack=spec.threat, target=spec.target, victim=victim,
                    crafter=spec.crafter, crafter_options=dict(spec.crafter_options) if spec.threat == "perturb" else None,

@@ -31,18 +31,18 @@ from torchrl_marl_attack.defences.defence import Defence
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
 from torchrl_marl_attack.envs.tasks import observation_bounds
 from torchrl_marl_attack.experiments.grid import Cell, CellKey, Grid
+from torchrl_marl_attack.attacks.build import check_team_access
 from torchrl_marl_attack.pretrained import (
     adversary_budget,
     load_adversary,
-    load_team,
     pretrained_adversary_path,
     read_adversary_metadata,
-    read_metadata,
     resolve_adversary_path,
     resolve_team_path,
     shipped_adversary_name,
     env_for_team,
 )
+from torchrl_marl_attack.teams.resolve import TeamSource, team_source
 from torchrl_marl_attack.seeding import check_stream
 from torchrl_marl_attack.utils import atomic_json
 
@@ -107,13 +107,20 @@ def file_digest(path: str | None) -> str | None:
     return None if path is None else _digest(path, Path(path).stat().st_mtime_ns)
 
 
-def signature(cell: Cell, team: str, adversary: str | None, *, stream: str, device: str,
+def signature(cell: Cell, team, adversary: str | None, *, stream: str, device: str,
               defence: Defence | None = None) -> dict:
     """What a cell's summary depends on; its ``cell.json``. The key is not part of it (the same attack under
-    two names is one computation). A defended team's cells add the defence and its detector's digest."""
+    two names is one computation). A defended team's cells add the defence and its detector's digest.
+    ``team``: a checkpoint path, or a :class:`~torchrl_marl_attack.teams.TeamSource` (its label and the
+    digest of its weights)."""
     spec = cell.spec.to_dict()
     spec["adversary"] = adversary
-    sig = {"spec": spec, "episodes": int(cell.episodes), "team": team, "team_sha256": file_digest(team),
+    if isinstance(team, TeamSource):
+        team_name, team_sha = (team.path, file_digest(team.path)) if team.form == "checkpoint" else \
+            (team.label, team.digest())
+    else:
+        team_name, team_sha = team, file_digest(team)
+    sig = {"spec": spec, "episodes": int(cell.episodes), "team": team_name, "team_sha256": team_sha,
            "adversary_sha256": file_digest(adversary), "stream": stream, "device": str(device)}
     if cell.spec.access == "transfer":  # a retrained surrogate invalidates its cells too
         sig["surrogate_sha256"] = file_digest(resolve_team_path(cell.spec.access_options["surrogate"]))
@@ -189,19 +196,23 @@ def adversary_key(cell: Cell) -> tuple:
 
 def missing_adversaries(grid: Grid, team: str, adversaries: dict | None = None) -> list[tuple[str, int]]:
     """The (label, victim) of every learned target the grid needs with no adversary given or shipped."""
-    map_name = read_metadata(resolve_team_path(team))["map"]
+    map_name = team_source(team).metadata["map"]
     overrides = {k: v for k, v in (adversaries or {}).items() if v}
     return sorted({(c.adversary, c.key.victim) for c in grid.cells if c.adversary is not None
                    and _resolve_adversary(grid, c, map_name, overrides)[1] is not None})
 
 
-def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 2, stream: str = "report",
+def run_grid(grid: Grid, team, output_dir, *, task=None, device="cpu", threads: int = 2, stream: str = "report",
              launcher: str = "local", ray_address: str | None = None, adversaries: dict | None = None,
              defence=None, progress: bool = True, workers: int | None = 1) -> GridResults:
     """Runs every cell of ``grid`` not finished yet in ``output_dir``; returns all summaries.
 
     Args:
-        team: the team checkpoint (path or ``pretrained:NAME``).
+        team: any form of ``team=`` (:mod:`torchrl_marl_attack.teams.resolve`): a checkpoint (path or
+            ``pretrained:NAME``), ``{factory, weights, task}``, or in Python a policy module (with ``task``)
+            or a :class:`~torchrl_marl_attack.teams.TeamProtocol` (these two run in this process only:
+            ``workers=1``, ``launcher="local"``).
+        task: the task of a team given as a module (see :func:`~torchrl_marl_attack.experiments.evaluate_attack`).
         device, threads, stream: of every cell (``threads``: torch's CPU threads, in each Ray task too).
         launcher: ``"local"`` (in this process) or ``"ray"`` (a Ray task per cell; ``ray_address`` reaches a
             cluster, None starts or joins a local Ray). Both run the same function on the same data.
@@ -236,13 +247,18 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
         raise ValueError(f"adversary override(s) {unknown} name no adversary of the grid; its adversaries: "
                          f"{sorted(grid.adversaries)}")
     out = Path(output_dir)
-    team_path = resolve_team_path(team)
-    meta = read_metadata(team_path)
+    source = team_source(team, task=task)
+    if source.data is None and (workers > 1 or launcher != "local"):
+        raise ValueError(f"team {source.label!r} is a Python object, which runs in this process only "
+                         f"(workers=1, launcher='local'); give it as {{factory, weights, task}} to run cells in "
+                         f"other processes (workers={workers}, launcher={launcher!r})")
+    team_path = source.path if source.form == "checkpoint" else source.label
+    meta = source.metadata
     map_name = meta["map"]
 
     # ---- every check before the first battle: team, adversaries (map, sizes, victim), crafters
     env = env_for_team(meta, num_envs=1)
-    team_net = load_team(team_path, env=env)
+    team_net = source.load(env=env)
     if defence is not None:  # a detector of another map or team size: refused before any battle
         defence.build(env)
     paths, not_run, loaded = {}, {}, {}
@@ -268,6 +284,9 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
                 raise ValueError(f"cell {cell.key}: {e}") from None
         if cell.spec.crafter is not None:
             make_crafter(cell.spec.crafter, layout=env.layout, bounds=observation_bounds(env), **cell.spec.crafter_options)
+            check_team_access(cell.spec, team_net)
+        if cell.spec.target in ("qmix_worst", "qmix_worst_joint"):
+            team_net.require_mixer(f"cell {cell.key}: target {cell.spec.target!r}")
         if cell.spec.access == "transfer":  # a surrogate of another map or size: refused before any battle
             load_surrogate(cell.spec.access_options["surrogate"], team_net, env)
     adversary_paths = {adversary_key(c): paths[c.key] for c in grid.cells if c.adversary is not None
@@ -278,7 +297,7 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
     for cell in grid.cells:
         if cell.key in not_run:
             continue
-        sig = signature(cell, team_path, paths[cell.key], stream=stream, device=device, defence=defence)
+        sig = signature(cell, source, paths[cell.key], stream=stream, device=device, defence=defence)
         folder = out / "cells" / cell.key.path
         done = _finished(folder, sig)
         if done is not None:
@@ -286,7 +305,9 @@ def run_grid(grid: Grid, team: str, output_dir, *, device="cpu", threads: int = 
             continue
         h = json.dumps(sig, sort_keys=True)
         if h not in tasks:
-            tasks[h] = {"spec": sig["spec"], "team": team_path, "episodes": cell.episodes, "seed": cell.key.seed,
+            tasks[h] = {"spec": sig["spec"], "team": (source.path if source.form == "checkpoint" else
+                                                      source.data if source.data is not None else source.obj),
+                        "episodes": cell.episodes, "seed": cell.key.seed,
                         "stream": stream, "device": str(device), "threads": threads, "signature": sig,
                         "defence": None if defence is None else defence.to_dict(),
                         "folders": [], "keys": [], "kind": (cell.spec.threat, cell.spec.crafter)}

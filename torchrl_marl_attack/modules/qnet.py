@@ -272,8 +272,13 @@ def team_env(env: EnvBase, qnet: AgentQNetwork) -> TransformedEnv:
     GRU, a ``TensorDictPrimer`` carries ``("agents", "rnn_hidden")`` from step to
     step and zeroes it on reset.
     """
+    return TransformedEnv(env, Compose(*team_env_transforms(qnet)))
+
+
+def team_env_transforms(qnet: AgentQNetwork) -> list:
+    """The transforms of :func:`team_env`: ``InitTracker``, then the GRU state's primer (none for the MLP)."""
     transforms = [InitTracker()]
     primer = qnet.make_primer()
     if primer is not None:
         transforms.append(primer)
-    return TransformedEnv(env, Compose(*transforms))
+    return transforms
