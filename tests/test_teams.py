@@ -236,9 +236,37 @@ def test_a_grid_runs_a_module_team_and_writes_nothing_on_bad_input(tmp_path):
     bad = tmp_path / "bad"
     qmix = Grid.from_dict({"sections": {"main": {"episodes": 4, "spec": {"threat": "direct", "target": "qmix_worst"}}}},
                           n_agents=N_AGENTS)
-    with pytest.raises(TeamMismatchError, match="mixer"):
-        run_grid(qmix, vdn_policy(), bad, task=TASK, progress=False)
+    no_mixer = run_grid(qmix, vdn_policy(), bad, task=TASK, progress=False)  # not run, with the reason
+    assert not no_mixer.summaries and "needs the team's mixer" in list(no_mixer.not_run.values())[0]
+    bad = tmp_path / "bad2"
     with pytest.raises(ValueError, match="runs in this process only"):
         run_grid(grid, vdn_policy(), bad, task=TASK, progress=False, workers=2)
     assert not bad.exists()
     json.dumps(results.to_dict())
+
+
+def test_train_adversary_trains_an_owr_against_a_torchrl_team_on_its_own_task(tmp_path):
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from torchrl_marl_attack.pretrained import load_adversary
+    from torchrl_marl_attack.training import train_adversary
+
+    weights = tmp_path / "vdn.pt"
+    torch.save(vdn_policy().state_dict(), weights)
+    card = {"factory": "test_teams:vdn_policy", "weights": str(weights), "task": TASK}
+    cfg = OmegaConf.load(Path(__file__).parent.parent / "recipes" / "config" / "train_adversary.yaml")
+    cfg.pop("hydra")
+    cfg.merge_with(OmegaConf.from_dotlist([
+        "total_steps=960", "eval.interval=960", "eval.episodes=8", "buffer.warmup=320", "env.num_envs=16",
+        "threads=1", f"output_dir={tmp_path / 'adv'}"]))
+    cfg.team = card
+    summary = train_adversary(cfg)
+    assert "win_rate" not in summary and "mean_return" in summary
+    env = make_task_env("vmas:navigation", num_envs=2, max_steps=MAX_STEPS, n_agents=N_AGENTS)
+    adversary = load_adversary(tmp_path / "adv" / "best.safetensors", env=env)  # fits the team's own task
+    assert adversary.metadata["map"] == "vmas:navigation" and adversary.metadata["obs_dim"] == OBS
+    s = evaluate_attack(AttackSpec("perturb", target="owr", adversary=str(tmp_path / "adv" / "best.safetensors"),
+                                   crafter="djsma"), card, episodes=4)
+    assert s["attacked_steps"] > 0

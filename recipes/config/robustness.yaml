@@ -1,7 +1,8 @@
 # The robustness report of any team checkpoint (recipes/robustness.py): the grid and report of
 # grid/robustness.yaml on the task the team was trained on (the battle, a VMAS built-in, a PettingZoo env).
 #   python recipes/robustness.py team=outputs/train_team/vmas_navigation_seed0/best.safetensors
-team: ???                    # a team .safetensors (train one: recipes/train_team.py env=...) or pretrained:NAME
+team: ???                    # a team .safetensors (train one: recipes/train_team.py env=...), pretrained:NAME, or a team
+                             # card (.yaml: {factory, weights, task}) of a TorchRL module trained elsewhere
 defence: null                # the team's defence at execution in every cell: {detector: <path or pretrained:NAME>,
                              # quarantine: true|false} (quarantine: a flagged agent acts by the monitor's prediction)
 task: ${team}                # the report's title (set by the recipe to the team's task)

@@ -267,6 +267,8 @@ def run_grid(grid: Grid, team, output_dir, *, task=None, device="cpu", threads: 
         if cell.spec.aware is not None and defence is None:
             why = (f"aware={cell.spec.aware} is an attacker who knows the team's detector; this grid runs without a "
                    f"defence (defence={{detector: ..., quarantine: ...}})")
+        if why is None and cell.spec.target in ("qmix_worst", "qmix_worst_joint") and team_net.mixer is None:
+            why = f"target {cell.spec.target!r} needs the team's mixer; team {source.label!r} has none"
         if why is not None:
             not_run[cell.key] = why
             continue
@@ -285,8 +287,7 @@ def run_grid(grid: Grid, team, output_dir, *, task=None, device="cpu", threads: 
         if cell.spec.crafter is not None:
             make_crafter(cell.spec.crafter, layout=env.layout, bounds=observation_bounds(env), **cell.spec.crafter_options)
             check_team_access(cell.spec, team_net)
-        if cell.spec.target in ("qmix_worst", "qmix_worst_joint"):
-            team_net.require_mixer(f"cell {cell.key}: target {cell.spec.target!r}")
+
         if cell.spec.access == "transfer":  # a surrogate of another map or size: refused before any battle
             load_surrogate(cell.spec.access_options["surrogate"], team_net, env)
     adversary_paths = {adversary_key(c): paths[c.key] for c in grid.cells if c.adversary is not None

@@ -10,7 +10,8 @@ weights) without building anything; :meth:`TeamSource.load` then builds the team
   :class:`~torchrl_marl_attack.teams.TorchRLTeam`): itself;
 * a TorchRL / tensordict policy module (a ``TensorDictModuleBase``): a
   :class:`~torchrl_marl_attack.teams.TorchRLTeam` around it, playing ``task``;
-* a dict (the recipes' and the grid's form, plain data, so Ray workers and YAML files can hold it)::
+* a dict (the recipes' and the grid's form, plain data, so Ray workers and YAML files can hold it),
+  or a ``.yaml`` / ``.json`` *team card* holding it (:func:`read_team_card`)::
 
       {"factory": "my_package.teams:make_policy",   # a function returning the module (your code)
        "weights": "team.pt",                          # its state dict: torch.load(weights_only=True), or .safetensors
@@ -35,7 +36,7 @@ import torch
 
 from torchrl_marl_attack.teams.protocol import TeamMismatchError, TeamProtocol
 
-__all__ = ["TeamSource", "team_source", "as_team", "load_state_dict_file", "import_factory", "TEAM_FORMS"]
+__all__ = ["TeamSource", "team_source", "as_team", "read_team_card", "load_state_dict_file", "import_factory", "TEAM_FORMS"]
 
 #: the forms of ``team=`` (see the module docstring)
 TEAM_FORMS = ("'pretrained:NAME'", "a .safetensors path", "a TeamProtocol", "a TensorDict policy module",
@@ -141,6 +142,14 @@ class TeamSource:
             team.check_env(env)
         return team.freeze()
 
+    def n_agents(self) -> int:
+        """The team's size: from a checkpoint's metadata, else from its task's env (built, not played)."""
+        if self.form == "checkpoint":
+            return int(self.metadata["qnet"]["n_agents"])
+        from torchrl_marl_attack.pretrained import env_for_team
+
+        return int(env_for_team(self.metadata, num_envs=1).n_agents)
+
     def digest(self) -> str:
         """SHA-256 of the team's weights: the checkpoint file's, else of the weights files (factory form), else of
         the module's tensors."""
@@ -183,6 +192,40 @@ def _build_from_dict(data: dict, device) -> TeamProtocol:
                        **options)
 
 
+def read_team_card(path) -> dict:
+    """A team card: the dict form of ``team=`` in a YAML or JSON file (read as data: ``yaml.safe_load``), its
+    ``weights`` (and the mixer's) relative to the card's folder.
+
+    The recipes take one as ``team=path/to/team.yaml``::
+
+        factory: examples.torchrl_teams:vdn_policy
+        weights: policy.pt
+        task: {name: "vmas:navigation", max_steps: 100, kwargs: {n_agents: 3}}
+    """
+    import json
+
+    import yaml
+
+    path = str(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no team card at {path}")
+    with open(path) as f:
+        data = json.load(f) if path.endswith(".json") else yaml.safe_load(f)
+    if not isinstance(data, dict):
+        raise ValueError(f"team card {path} must hold a mapping (factory, weights, task, ...), got "
+                         f"{type(data).__name__}")
+    here = os.path.dirname(os.path.abspath(path))
+
+    def local(ref):
+        return ref if ref is None or os.path.isabs(str(ref)) else os.path.join(here, str(ref))
+
+    data["weights"] = local(data.get("weights"))
+    if isinstance(data.get("mixer"), dict):
+        data["mixer"] = {**data["mixer"], "weights": local(data["mixer"].get("weights"))}
+    data.setdefault("label", path)
+    return data
+
+
 def team_source(team, task=None) -> TeamSource:
     """The :class:`TeamSource` of any form of ``team=`` (see the module docstring); ``task`` names the task
     of a team given as a Python module (a name or ``{"name", "max_steps", "kwargs"}``)."""
@@ -192,6 +235,8 @@ def team_source(team, task=None) -> TeamSource:
 
     if isinstance(team, os.PathLike):
         team = str(team)
+    if isinstance(team, str) and team.endswith((".yaml", ".yml", ".json")):
+        team = read_team_card(team)
     if isinstance(team, str):
         from torchrl_marl_attack.pretrained import read_checkpoint_metadata, read_metadata, resolve_team_path
 

@@ -54,10 +54,11 @@ from torchrl_marl_attack.attacks.timing import (BUDGET_ATTACKED_KEY, BUDGET_KEY,
                                                 budget_action_mask, budget_features, check_timing_options)
 from torchrl_marl_attack.defences.defence import Defence
 from torchrl_marl_attack.evaluation import evaluate
-from torchrl_marl_attack.modules import AnnealedEGreedy, make_team_policy, team_env
+from torchrl_marl_attack.modules import AnnealedEGreedy
 from torchrl_marl_attack.objectives import OWRLoss
-from torchrl_marl_attack.pretrained import (adversary_budget, load_adversary, load_team, make_adversary_network, read_metadata,
-                                            resolve_adversary_path, resolve_team_path, save_adversary, trained_enemy_ai)
+from torchrl_marl_attack.pretrained import (adversary_budget, env_for_team, load_adversary, make_adversary_network,
+                                            resolve_adversary_path, save_adversary, trained_enemy_ai)
+from torchrl_marl_attack.teams.resolve import team_source
 from torchrl_marl_attack.envs.torchrl_env import check_device
 from torchrl_marl_attack.seeding import seed_record
 from torchrl_marl_attack.utils import atomic_json, atomic_torch_save, keep_freed_memory
@@ -161,13 +162,22 @@ def train_adversary(cfg: DictConfig) -> dict:
     keep_freed_memory()  # the updates' temporaries reuse freed memory (see its docstring)
     device = check_device(cfg.device)
     out = Path(cfg.output_dir)  # created by the first write: a refused setting leaves nothing behind
-    team_path = resolve_team_path(cfg.team)
-    team_meta = read_metadata(team_path)
+    source = team_source(cfg.team)  # any form of team= (a checkpoint, a team card of a TorchRL module, ...)
+    team_meta = source.metadata
     map_name = team_meta["map"]
-    enemy_ai = cfg.enemy_ai or trained_enemy_ai(team_meta)
+    battle = team_meta.get("task") is None  # the combat battle; else the team's own task (VMAS, PettingZoo)
+    enemy_ai = (cfg.enemy_ai or trained_enemy_ai(team_meta)) if battle else None
+    if not battle and cfg.enemy_ai:
+        raise ValueError(f"enemy_ai={cfg.enemy_ai!r} applies to the combat battle only; team {source.label!r} plays "
+                         f"{map_name!r}")
 
-    base = tma.make_env(map_name, num_envs=cfg.env.num_envs, device=device, seed=cfg.seed, enemy_ai=enemy_ai,
-                        stream="train")
+    def task_env(num_envs: int, stream: str):
+        if battle:
+            return tma.make_env(map_name, num_envs=num_envs, device=device, seed=cfg.seed, enemy_ai=enemy_ai,
+                                stream=stream)
+        return env_for_team(team_meta, num_envs=num_envs, device=device, seed=cfg.seed, stream=stream)
+
+    base = task_env(cfg.env.num_envs, "train")
     if not 0 <= cfg.victim < base.n_agents:
         raise ValueError(f"victim {cfg.victim} is outside the team of {base.n_agents} agents (valid: 0..{base.n_agents - 1})")
     victims = None  # victims=[a, b, ...]: one joint adversary for the subset
@@ -182,10 +192,8 @@ def train_adversary(cfg: DictConfig) -> dict:
                              f"(timing={cfg.get('timing')!r}, defence={cfg.get('defence')!r}: give null)")
         else:
             victims = [cfg.victim] + [v for v in victims if v != cfg.victim]  # its first head: the cell's victim
-    team = load_team(team_path, env=base, device=device)
-    for p in team.qnet.parameters():
-        p.requires_grad_(False)
-    env = team_env(base, team.qnet)
+    team = source.load(env=base, device=device).freeze()
+    env = team.wrap_env(base)
     obs_dim, n_actions = base.layout.size, base.n_actions
     state_dim = base.observation_spec["state"].shape[-1] if cfg.get("use_state", False) else 0
     # timing={fraction: f}: trained under a step budget, its actions the victim's plus "do not attack"
@@ -236,7 +244,7 @@ def train_adversary(cfg: DictConfig) -> dict:
     # until it is flagged, then the team's quarantine overrides it, as it would an observation attacker's lure
     defence = Defence.from_dict(OmegaConf.to_container(cfg.defence, resolve=True) if cfg.get("defence") else None)
     watch = () if defence is None else (defence.build(base, threat="perturb", device=device),)
-    team_policy = make_team_policy(team.qnet)
+    team_policy = team.policy()
     state_key = "state" if state_dim else None
     action_shape = (cfg.env.num_envs,)
     control = (DirectControl(cfg.victim, base.n_agents),)
@@ -258,9 +266,7 @@ def train_adversary(cfg: DictConfig) -> dict:
     collect_policy = TensorDictSequential(team_policy, target, exploration, *decide, *control, *watch)
     eval_policy = TensorDictSequential(team_policy, target, *decide, *control, *watch)
     # in-run evaluations (which choose best.safetensors) draw from their own stream
-    eval_env = team_env(tma.make_env(map_name, num_envs=cfg.eval.episodes, device=device, seed=cfg.seed,
-                                     enemy_ai=enemy_ai, stream="eval"),
-                        team.qnet)
+    eval_env = team.wrap_env(task_env(cfg.eval.episodes, "eval"))
 
     step, updates, best = 0, 0, None
     history: list[dict] = []
@@ -293,7 +299,8 @@ def train_adversary(cfg: DictConfig) -> dict:
 
     def save(name: str, extra: dict):
         save_adversary(out / name, network, map_name=map_name, victim=cfg.victim, obs_dim=obs_dim, n_actions=n_actions,
-                       num_cells=cfg.network.num_cells, lambda_=cfg.lambda_, team=str(cfg.team),
+                       num_cells=cfg.network.num_cells, lambda_=cfg.lambda_,
+                       team=str(cfg.team) if source.form == "checkpoint" else source.label,
                        state_dim=state_dim, enemy_ai=enemy_ai, budget=fraction, victims=victims,
                        config=OmegaConf.to_container(cfg, resolve=True),
                        extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
@@ -338,8 +345,9 @@ def train_adversary(cfg: DictConfig) -> dict:
             history.append(summary)
             last_summary = summary
             for k in ("win_rate", "mean_return"):
-                logger.log_scalar(f"eval/{k}", summary[k], step=step)
-            key = (summary["win_rate"], summary["mean_return"])
+                if k in summary:  # a task without a win (VMAS, PettingZoo): returns only
+                    logger.log_scalar(f"eval/{k}", summary[k], step=step)
+            key = (summary["win_rate"], summary["mean_return"]) if "win_rate" in summary else (summary["mean_return"],)
             if best is None or key < tuple(best):
                 best = list(key)
                 save("best.safetensors", {"eval": summary})
