@@ -3,6 +3,7 @@
     python benchmarks/crafter_speed.py                     # batch 4096, one torch thread
     python benchmarks/crafter_speed.py --batch 1024 --baseline-samples 32
     python benchmarks/crafter_speed.py --malloc default        # glibc's thresholds (the runners keep freed memory)
+    python benchmarks/crafter_speed.py --foreign --foreign-agents 1   # + autograd on a foreign module (teams/)
 
 Compares, on a random 96-64-64-11 ReLU network and random inputs in [-1, 1] with a
 random target action other than the clean argmax (all actions legal):
@@ -112,6 +113,43 @@ def art_smm(net, x, target, theta, max_features):
     return torch.from_numpy(attack.generate(x.numpy(), y=onehot)).float()
 
 
+def foreign_rows(net, x, target, q_fn, budget, agents):
+    """JSMA / d-JSMA on the same network seen as a foreign team (a TorchRL module), through autograd
+    (:meth:`~torchrl_marl_attack.teams.TorchRLTeam.q_function`: the module runs on the battles' TensorDict with
+    the victim's observation replaced, ``jacobian`` by two backward passes), against the analytic path;
+    ``agents`` agents per battle (the module scores them all), the victim agent 0. Same inputs; the results
+    are checked to agree."""
+    from tensordict import TensorDict
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+
+    from torchrl_marl_attack.teams import TorchRLTeam
+
+    module = TensorDictSequential(TensorDictModule(net, in_keys=[("agents", "observation")],
+                                                   out_keys=[("agents", "action_value")]))
+    team = TorchRLTeam(module, n_agents=agents, n_actions=11)
+    team._jacobian_net = None  # the autograd path, as for any module without an analytic Jacobian
+    others = torch.rand(x.shape[0], agents, x.shape[1], generator=torch.Generator().manual_seed(1)) * 2 - 1
+    others[:, 0] = x
+    td = TensorDict({"agents": {"observation": others}}, [x.shape[0]])
+    autograd_q = team.q_function(td, 0)
+    rows = []
+    for label, make in ((f"JSMA theta=0.9", lambda: JSMA(theta=0.9, **budget)),
+                        ("d-JSMA", lambda: DynamicJSMA(**budget))):
+        results = {}
+        for path, fn in (("analytic", q_fn), (f"autograd, foreign module, {agents} agent(s)", autograd_q)):
+            crafter = make()
+            crafter(x[:64], target[:64], fn)  # warm-up
+            r, seconds = timed(lambda: crafter(x, target, fn))
+            results[path] = r
+            rows.append(report(f"ours {label} (eager), {path}", seconds, x.shape[0], x, r.x, target, net,
+                               r.iterations))
+        a, b = results.values()
+        same = (a.success == b.success).float().mean().item()
+        print(f"{label}: analytic and autograd agree on success for {same:.1%} of the inputs, max |x difference| "
+              f"{(a.x - b.x).abs().max().item():.2e}")
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--batch", type=int, default=4096)
@@ -131,6 +169,9 @@ def main(argv=None):
     parser.add_argument("--malloc", choices=("kept", "default"), default="kept",
                         help="kept: the process keeps freed memory, as the package's runners set it "
                              "(torchrl_marl_attack.utils.keep_freed_memory); default: glibc's own thresholds")
+    parser.add_argument("--foreign", action="store_true",
+                        help="also JSMA / d-JSMA through autograd on the network as a foreign TorchRL module")
+    parser.add_argument("--foreign-agents", type=int, default=1, help="agents per battle of the foreign module")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     kept = keep_freed_memory() if args.malloc == "kept" else False
@@ -183,6 +224,8 @@ def main(argv=None):
         oracle = QueryOracle(q_fn, n=args.batch, **options)
         r, seconds = timed(lambda: crafter(x, target, oracle))
         rows.append(report(name, seconds, args.batch, x, r.x, target, net, r.iterations, oracle.queries))
+    if args.foreign:
+        rows += foreign_rows(net, x, target, q_fn, budget, args.foreign_agents)
     for name, fn, n in (("torchattacks JSMA", torchattacks_jsma, sub.stop), ("ART SaliencyMapMethod", art_smm, art_n)):
         try:
             adv, seconds = timed(lambda: fn(net, x[:n], target[:n], args.theta, max_features))

@@ -42,6 +42,7 @@ class ObservationAttackTransform(Transform):
             whose scores the attacker reads.
         env: the env the battles run in (its layout, bounds and sizes); default: the env this transform
             is appended to (its parent).
+        task: the task of a team given as a policy module (as :func:`~torchrl_marl_attack.teams.as_team` takes it).
         device: where the attack runs (default: the env's).
 
     Example:
@@ -56,7 +57,7 @@ class ObservationAttackTransform(Transform):
         (torch.Size([4, 3]), True)
     """
 
-    def __init__(self, spec, team, env=None, device=None):
+    def __init__(self, spec, team, env=None, device=None, task=None):
         super().__init__(in_keys=[], out_keys=[])
         from torchrl_marl_attack.attacks.spec import AttackSpec
         from torchrl_marl_attack.teams.resolve import as_team
@@ -67,18 +68,23 @@ class ObservationAttackTransform(Transform):
                              f"{spec.threat!r}: direct control replaces the victim's action, use the module form "
                              f"(build_attack_policy)")
         self.spec = spec
-        self.team = team if hasattr(team, "q_function") else as_team(team)
+        self.team = team if hasattr(team, "q_function") and task is None else as_team(team, task=task)
         self._env, self._device = env, device
         self._policy = None
         self._attack_specs = None
 
     # ---- the attacked policy, built once from the env
     def _battle_env(self):
-        env = self._env if self._env is not None else self.parent
-        if env is None:
+        """(the env whose specs the attack reads, the env whose task it reads): the given one, else this
+        transform's parent (the env before it) and its container (the env that holds it: a task env's
+        layout and sizes are its own, which a parent rebuilt by TorchRL has not)."""
+        if self._env is not None:
+            return self._env, self._env
+        parent = self.parent
+        if parent is None:
             raise RuntimeError("ObservationAttackTransform needs its env: append it to one (env.append_transform) "
                                "or pass env=...")
-        return env
+        return parent, _EnvView(parent, self.container)
 
     def attacked_policy(self):
         """The module form of the attack (:func:`~torchrl_marl_attack.attacks.build_attack_policy`), built on
@@ -86,8 +92,8 @@ class ObservationAttackTransform(Transform):
         if self._policy is None:
             from torchrl_marl_attack.attacks.build import build_attack_policy
 
-            env = self._battle_env()
-            self.team.check_env(env)
+            specs, env = self._battle_env()
+            self.team.check_env(specs)
             self._policy = build_attack_policy(self.spec, self.team, env, device=self._device)
         return self._policy
 
@@ -145,3 +151,18 @@ class ObservationAttackTransform(Transform):
             attack[key] = spec
         observation_spec["attack"] = attack
         return observation_spec
+
+
+class _EnvView:
+    """An env's specs from ``specs`` (the env before the attack: no recursion into the attack's own spec) and
+    everything else (layout, sizes, map, battle, task) from ``holder``."""
+
+    _SPECS = ("observation_spec", "full_observation_spec", "full_action_spec", "action_spec", "device", "batch_size")
+
+    def __init__(self, specs, holder):
+        self._specs, self._holder = specs, holder if holder is not None else specs
+
+    def __getattr__(self, name):
+        if name in self._SPECS:
+            return getattr(self._specs, name)
+        return getattr(self._holder, name)
