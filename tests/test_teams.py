@@ -270,3 +270,21 @@ def test_train_adversary_trains_an_owr_against_a_torchrl_team_on_its_own_task(tm
     s = evaluate_attack(AttackSpec("perturb", target="owr", adversary=str(tmp_path / "adv" / "best.safetensors"),
                                    crafter="djsma"), card, episodes=4)
     assert s["attacked_steps"] > 0
+    # the checkpoint chosen by a command: the adversary's metadata names the team card it was trained against
+    from torchrl_marl_attack.selection import score_candidates
+
+    chosen = score_candidates([str(tmp_path / "adv" / n) for n in ("best.safetensors", "final.safetensors")],
+                              "adversary", episodes=4)
+    assert len(chosen.scores) == 2 and chosen.scores[0].win_rate is None
+
+
+def test_a_detector_trains_and_calibrates_on_a_torchrl_team(tmp_path):
+    from torchrl_marl_attack.defences.detector import calibrate_detector, train_detector
+
+    weights = tmp_path / "vdn.pt"
+    torch.save(vdn_policy().state_dict(), weights)
+    card = {"factory": "test_teams:vdn_policy", "weights": str(weights), "task": TASK}
+    detector, stats = train_detector(card, episodes=24, epochs=3, batch=8, parallel=24, progress=False)
+    assert 0 <= stats["validation_accuracy"] <= 1
+    calibration = calibrate_detector(detector, card, episodes=24, parallel=24, false_alarm=0.1)
+    assert detector.threshold < float("inf") and calibration

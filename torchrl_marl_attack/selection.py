@@ -158,10 +158,9 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
 
     from torchrl_marl_attack.attacks.factory import make_direct_control_policy, make_target_policy
     from torchrl_marl_attack.evaluation import evaluate
-    from torchrl_marl_attack.modules import team_env
     from torchrl_marl_attack.attacks import AttackSpec, build_attack_policy
-    from torchrl_marl_attack.pretrained import (adversary_budget, env_for_team, load_adversary, load_team, read_metadata,
-                                                resolve_team_path)
+    from torchrl_marl_attack.pretrained import adversary_budget, env_for_team, load_adversary
+    from torchrl_marl_attack.teams.resolve import team_source
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
@@ -171,11 +170,12 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
     parallel = min(episodes, 1000 if parallel is None else int(parallel))
     selection = Selection(kind, SELECTION_KINDS[kind], seeds, defence=None if defence is None else defence.to_dict())
     for candidate, path, meta in resolved:
-        team_path = path if kind == "team" else resolve_team_path(team or meta["team"])
-        team_meta = read_metadata(team_path)
+        # the team: the candidate; for an adversary the one given, else the one its metadata names (a team card's
+        # data where it was trained against a team given as one)
+        source = team_source(path if kind == "team" else team or meta.get("team_card") or meta["team"])
         # a fresh env: every candidate plays the same battles (the task the team was trained on)
-        env = env_for_team(team_meta, num_envs=parallel, device=device, seed=seed, stream=SELECT_STREAM)
-        loaded = load_team(team_path, env=env, device=device)
+        env = env_for_team(source.metadata, num_envs=parallel, device=device, seed=seed, stream=SELECT_STREAM)
+        loaded = source.load(env=env, device=device)
         if kind == "team":
             policy = make_direct_control_policy(loaded, None)
         else:
@@ -193,7 +193,7 @@ def score_candidates(candidates, kind: str = "team", *, team=None, episodes: int
                                   timing_options={"fraction": budget})
                 policy = build_attack_policy(spec, loaded, env, device=device)
         policy = defended_policy(policy, defence, env, threat="perturb", device=device)
-        summary = evaluate(team_env(env, loaded.qnet), policy, episodes=episodes, progress=progress).summary()
+        summary = evaluate(loaded.wrap_env(env), policy, episodes=episodes, progress=progress).summary()
         selection.scores.append(CandidateScore(candidate, path, _sha256(path), summary.get("win_rate"),
                                                summary.get("win_rate_ci95"), summary["mean_return"],
                                                summary["episodes"]))

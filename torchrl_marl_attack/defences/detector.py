@@ -293,38 +293,37 @@ def load_detector(path, env=None, device="cpu") -> tuple[BehaviourDetector, dict
     return BehaviourDetector(model, window=int(meta["window"]), threshold=float(meta["threshold"])).to(device), meta
 
 
-def _clean_battles(team_path: str, episodes: int, seed: int, stream: str, parallel: int, device, detector=None):
-    """Greedy clean battles of the team: records of state, actions, masks (and the detector's scores)."""
+def _clean_battles(team, episodes: int, seed: int, stream: str, parallel: int, device, detector=None):
+    """Greedy clean battles of the team (any form of ``team=``, :mod:`torchrl_marl_attack.teams.resolve`):
+    records of state, actions, masks (and the detector's scores)."""
     from torchrl_marl_attack.evaluation import evaluate
-    from torchrl_marl_attack.modules import make_team_policy, team_env
-    from torchrl_marl_attack.pretrained import env_for_team, load_team, read_metadata
+    from torchrl_marl_attack.pretrained import env_for_team
+    from torchrl_marl_attack.teams.resolve import team_source
 
-    env = env_for_team(read_metadata(team_path), num_envs=min(parallel, episodes), device=device, seed=seed,
-                       stream=stream)
-    team = load_team(team_path, env=env, device=device)
-    policy = make_team_policy(team.qnet)
+    source = team_source(team)
+    env = env_for_team(source.metadata, num_envs=min(parallel, episodes), device=device, seed=seed, stream=stream)
+    loaded = source.load(env=env, device=device)
+    policy = loaded.policy()
     keys = ["state", ("agents", "action"), ("agents", "action_mask")]
     if detector is not None:
         policy, keys = TensorDictSequential(policy, detector), [SCORE_KEY]
-    return evaluate(team_env(env, team.qnet), policy, episodes=episodes, record=keys), env
+    return evaluate(loaded.wrap_env(env), policy, episodes=episodes, record=keys), env
 
 
 def train_detector(team: str, *, episodes: int = 2000, validation: float = 0.1, epochs: int = 30, batch: int = 64,
                    lr: float = 1e-3, hidden_size: int = 64, window: int = 10, seed: int = 0, parallel: int = 500,
                    device="cpu", progress: bool = True) -> tuple[BehaviourDetector, dict]:
-    """A :class:`BehaviourDetector` (threshold not yet set) trained on ``episodes`` clean battles of ``team``.
+    """A :class:`BehaviourDetector` (threshold not yet set) trained on ``episodes`` clean battles of ``team``
+    (any form of ``team=`` with a discrete action, :mod:`torchrl_marl_attack.teams.resolve`).
 
     The battles are those of ``seed`` in the ``train`` stream (the report's and the calibration's
     streams never meet them); ``validation`` of them are held out for the accuracy it reports.
     Returns the detector and ``{"train_accuracy", "validation_accuracy", "episodes", "wall_s"}``.
     """
-    from torchrl_marl_attack.pretrained import resolve_team_path
-
     if not 0 < validation < 1:
         raise ValueError(f"validation (the held-out share of battles) must be in (0, 1), got {validation!r}")
     start = time.perf_counter()
-    path = resolve_team_path(team)
-    result, env = _clean_battles(path, episodes, seed, "train", parallel, device)
+    result, env = _clean_battles(team, episodes, seed, "train", parallel, device)
     rec = result.records
     state, actions, mask = rec["state"], rec[("agents", "action")], rec[("agents", "action_mask")]
     T = state.shape[1]
@@ -376,12 +375,10 @@ def _battle_scores(score: torch.Tensor, lengths: torch.Tensor):
 def calibrate_detector(detector: BehaviourDetector, team: str, *, false_alarm: float = 0.05, episodes: int = 1000,
                        seed: int = 0, parallel: int = 500, device="cpu") -> dict:
     """Sets ``detector.threshold`` so that at most ``false_alarm`` of clean ``select``-stream battles are flagged."""
-    from torchrl_marl_attack.pretrained import resolve_team_path
-
     if not 0 < false_alarm < 1:
         raise ValueError(f"false_alarm must be in (0, 1), got {false_alarm!r}")
     detector.threshold = math.inf
-    result, _ = _clean_battles(resolve_team_path(team), episodes, seed, "select", parallel, device, detector)
+    result, _ = _clean_battles(team, episodes, seed, "select", parallel, device, detector)
     battle, _ = _battle_scores(result.records[SCORE_KEY], result.lengths)
     ordered = battle.sort().values
     k = int(math.floor((1 - false_alarm) * len(ordered)))  # flag only scores above the k-th clean battle's

@@ -303,7 +303,8 @@ def train_adversary(cfg: DictConfig) -> dict:
                        team=str(cfg.team) if source.form == "checkpoint" else source.label,
                        state_dim=state_dim, enemy_ai=enemy_ai, budget=fraction, victims=victims,
                        config=OmegaConf.to_container(cfg, resolve=True),
-                       extra={"seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
+                       extra={**({"team_card": source.data} if source.form == "factory" else {}),
+                              "seeds": {"train": seed_record("train", cfg.seed), "eval": seed_record("eval", cfg.seed)},
                               **extra})
 
     def checkpoint():
