@@ -133,20 +133,22 @@ def foreign_rows(net, x, target, q_fn, budget, agents):
     td = TensorDict({"agents": {"observation": others}}, [x.shape[0]])
     autograd_q = team.q_function(td, 0)
     rows = []
-    for label, make in ((f"JSMA theta=0.9", lambda: JSMA(theta=0.9, **budget)),
-                        ("d-JSMA", lambda: DynamicJSMA(**budget))):
+    for label, make in (("JSMA theta=0.9 (eager)", lambda: JSMA(theta=0.9, **budget)),
+                        ("JSMA theta=0.9 (compiled)", lambda: JSMA(theta=0.9, compile=True, **budget)),
+                        ("d-JSMA (eager)", lambda: DynamicJSMA(**budget)),
+                        ("d-JSMA (compiled)", lambda: DynamicJSMA(compile=True, **budget))):
         results = {}
         for path, fn in (("analytic", q_fn), (f"autograd, foreign module, {agents} agent(s)", autograd_q)):
             crafter = make()
             crafter(x[:64], target[:64], fn)  # warm-up
             r, seconds = timed(lambda: crafter(x, target, fn))
             results[path] = r
-            rows.append(report(f"ours {label} (eager), {path}", seconds, x.shape[0], x, r.x, target, net,
-                               r.iterations))
+            rows.append(report(f"ours {label}, {path}", seconds, x.shape[0], x, r.x, target, net, r.iterations))
         a, b = results.values()
         same = (a.success == b.success).float().mean().item()
-        print(f"{label}: analytic and autograd agree on success for {same:.1%} of the inputs, max |x difference| "
-              f"{(a.x - b.x).abs().max().item():.2e}")
+        ratio = rows[-1]["us_per_sample_iteration"] / rows[-2]["us_per_sample_iteration"]
+        print(f"{label}: autograd / analytic time per sample-iteration {ratio:.2f}x; they agree on success for "
+              f"{same:.1%} of the inputs, max |x difference| {(a.x - b.x).abs().max().item():.2e}")
     return rows
 
 

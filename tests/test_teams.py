@@ -288,3 +288,21 @@ def test_a_detector_trains_and_calibrates_on_a_torchrl_team(tmp_path):
     assert 0 <= stats["validation_accuracy"] <= 1
     calibration = calibrate_detector(detector, card, episodes=24, parallel=24, false_alarm=0.1)
     assert detector.threshold < float("inf") and calibration
+
+
+def test_a_team_card_names_its_factory_by_file_and_its_weights_relative_to_itself(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    shutil.copy(Path(__file__), tmp_path / "my_teams.py")
+    torch.save(vdn_policy(seed=6).state_dict(), tmp_path / "policy.pt")
+    (tmp_path / "team.yaml").write_text(
+        "factory: my_teams.py:vdn_policy\nweights: policy.pt\n"
+        "task: {name: 'vmas:navigation', max_steps: %d, kwargs: {n_agents: %d}}\n" % (MAX_STEPS, N_AGENTS))
+    s = evaluate_attack(AttackSpec("none"), str(tmp_path / "team.yaml"), episodes=4, seed=2)
+    assert s["mean_return"] == evaluate_attack(AttackSpec("none"), vdn_policy(seed=6), task=TASK, episodes=4,
+                                               seed=2)["mean_return"]
+    assert s["checkpoint"] == str(tmp_path / "team.yaml")
+    (tmp_path / "bad.yaml").write_text("- a list\n")
+    with pytest.raises(ValueError, match="must hold a mapping"):
+        evaluate_attack(AttackSpec("none"), str(tmp_path / "bad.yaml"), episodes=2)

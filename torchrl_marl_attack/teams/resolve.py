@@ -47,14 +47,21 @@ _DICT_FIELDS = ("factory", "weights", "kwargs", "task", "score_key", "mixer", "l
 
 
 def import_factory(ref: str):
-    """The callable ``"package.module:function"`` names (a clear error for anything else)."""
+    """The callable ``"package.module:function"`` (or ``"path/to/file.py:function"``) names; a clear error
+    for anything else. The factory is the user's own code, imported as such; no file of weights is ever
+    unpickled."""
     if not isinstance(ref, str) or ref.count(":") != 1 or not all(ref.split(":")):
-        raise ValueError(f"factory must be 'package.module:function', got {ref!r}")
+        raise ValueError(f"factory must be 'package.module:function' or 'path/to/file.py:function', got {ref!r}")
     module_name, attr = ref.split(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as err:
-        raise ValueError(f"factory {ref!r}: module {module_name!r} cannot be imported ({err})") from None
+    if module_name.endswith(".py"):
+        module = _import_file(module_name, ref)
+    else:
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as err:
+            raise ValueError(f"factory {ref!r}: module {module_name!r} cannot be imported ({err}); a module of "
+                             f"your own is imported from the Python path (PYTHONPATH), or name its file: "
+                             f"'path/to/file.py:{attr}'") from None
     fn = module
     for part in attr.split("."):
         if not hasattr(fn, part):
@@ -63,6 +70,27 @@ def import_factory(ref: str):
     if not callable(fn):
         raise ValueError(f"factory {ref!r} is not callable")
     return fn
+
+
+def _import_file(path: str, ref: str):
+    """The module of a Python file (a factory named by its file), imported once under a name of its path."""
+    import importlib.util
+    import sys
+
+    full = os.path.abspath(path)
+    if not os.path.isfile(full):
+        raise ValueError(f"factory {ref!r}: no file {full}")
+    name = "_tma_factory_" + hashlib.sha256(full.encode()).hexdigest()[:12]
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, full)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        try:
+            spec.loader.exec_module(module)
+        except Exception:
+            del sys.modules[name]
+            raise
+    return sys.modules[name]
 
 
 def load_state_dict_file(path, device="cpu") -> dict:
@@ -220,6 +248,10 @@ def read_team_card(path) -> dict:
         return ref if ref is None or os.path.isabs(str(ref)) else os.path.join(here, str(ref))
 
     data["weights"] = local(data.get("weights"))
+    factory = data.get("factory")
+    if isinstance(factory, str) and factory.count(":") == 1 and factory.split(":")[0].endswith(".py"):
+        file, attr = factory.split(":")
+        data["factory"] = f"{local(file)}:{attr}"
     if isinstance(data.get("mixer"), dict):
         data["mixer"] = {**data["mixer"], "weights": local(data["mixer"].get("weights"))}
     data.setdefault("label", path)
