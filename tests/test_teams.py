@@ -306,3 +306,21 @@ def test_a_team_card_names_its_factory_by_file_and_its_weights_relative_to_itsel
     (tmp_path / "bad.yaml").write_text("- a list\n")
     with pytest.raises(ValueError, match="must hold a mapping"):
         evaluate_attack(AttackSpec("none"), str(tmp_path / "bad.yaml"), episodes=2)
+
+
+def test_a_report_of_a_module_team_names_it_and_has_its_figures(tmp_path):
+    from torchrl_marl_attack.experiments import Grid, run_grid, write_report
+
+    grid = Grid.from_dict({"sections": {
+        "direct": {"episodes": 4, "axes": {"policy": {"none": {"threat": "none"}, "lw": {"threat": "direct", "target": "lw"}}}},
+        "fgsm": {"episodes": 4, "spec": {"threat": "perturb", "crafter": "fgsm", "target": "lw"},
+                 "axes": {"epsilon": {"values": [0.1, 0.5], "set": "crafter_options.epsilon"}}}}}, n_agents=N_AGENTS)
+    decl = {"title": "t", "baseline": {"section": "direct", "policy": "none"},
+            "tables": [{"title": "Direct", "rows": [{"each": {"section": "direct", "axis": "policy"}, "label": "{policy}"}],
+                        "columns": [{"header": "return", "metric": "mean_return", "format": "num_ci"}]}],
+            "figures": [{"kind": "epsilon_sweep", "file": "eps.png", "series": [{"label": "FGSM", "section": "fgsm"}]}]}
+    results = run_grid(grid, TorchRLTeam(vdn_policy(), task=TASK, label="my VDN"), tmp_path / "out", progress=False)
+    write_report(results, decl, tmp_path / "out", command="test")
+    report = (tmp_path / "out" / "REPORT.md").read_text()
+    assert "my VDN" in report and "no selection recorded" in report and "| lw |" in report
+    assert (tmp_path / "out" / "eps.png").stat().st_size > 0

@@ -186,16 +186,14 @@ def _gradient_heatmap(results, fig_decl, path, team=None, env=None, steps=8, **_
     from torchrl.envs.utils import step_mdp
 
     from torchrl_marl_attack.attacks.crafters import jacobian
-    from torchrl_marl_attack.modules import make_team_policy, team_env
-
     victim = results.grid.victims[0]
-    tenv = team_env(env, team.qnet)
-    policy = make_team_policy(team.qnet)
+    tenv = team.wrap_env(env)
+    policy = team.policy()
     td = tenv.reset()
     with torch.no_grad():
         for _ in range(steps):
             td = step_mdp(tenv.step(policy(td)))
-    q_fn = team.qnet.agent_q_function(td, victim)
+    q_fn = team.q_function(td, victim)
     _, jac = jacobian(q_fn, td["agents", "observation"][:1, victim], torch.zeros(1, dtype=torch.long))
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 9))
@@ -214,11 +212,10 @@ def first_won_battle(team, map_name: str, seed: int, stream: str, candidates: in
     """Index of the first of ``candidates`` seeded battles that the clean team wins (0 if none)."""
     import torchrl_marl_attack as tma
     from torchrl_marl_attack.evaluation import evaluate
-    from torchrl_marl_attack.modules import make_team_policy, team_env
     from torchrl_marl_attack.pretrained import trained_enemy_ai
 
     env = tma.make_env(map_name, num_envs=candidates, seed=seed, stream=stream, enemy_ai=trained_enemy_ai(team.metadata))
-    won = evaluate(team_env(env, team.qnet), make_team_policy(team.qnet)).won
+    won = evaluate(team.wrap_env(env), team.policy()).won
     return int(won.nonzero()[0, 0]) if won.any() else 0
 
 
@@ -230,12 +227,11 @@ def battle_gif(team, map_name: str, victim: int, spec, path, seed: int, stream: 
     import torchrl_marl_attack as tma
     from torchrl_marl_attack.attacks import build_attack_policy
     from torchrl_marl_attack.envs import BattleRecorder
-    from torchrl_marl_attack.modules import team_env
     from torchrl_marl_attack.pretrained import trained_enemy_ai
 
     env = tma.make_env(map_name, num_envs=candidates, seed=seed, stream=stream, enemy_ai=trained_enemy_ai(team.metadata))
     policy = build_attack_policy(spec, team, env)
-    tenv = team_env(env, team.qnet)
+    tenv = team.wrap_env(env)
     recorder = BattleRecorder(env.battle, env_index=index, victim=victim)
     td = tenv.reset()
     recorder.capture()

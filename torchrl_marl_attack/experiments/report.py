@@ -566,19 +566,21 @@ def write_report(results: GridResults, decl: dict, output_dir, *, command: str, 
     from pathlib import Path
 
     from torchrl_marl_attack.experiments.figures import draw_figures
-    from torchrl_marl_attack.pretrained import env_for_team, load_team, read_metadata
+    from torchrl_marl_attack.pretrained import env_for_team
     from torchrl_marl_attack.seeding import seed_record
+    from torchrl_marl_attack.teams.resolve import team_source
     from torchrl_marl_attack.utils import atomic_json, atomic_write
 
     start = time.perf_counter()
     out = Path(output_dir)
-    team_meta = read_metadata(results.team)
+    source = results.team_source or team_source(results.team)
+    team_meta = source.metadata
     seeds = [seed_record(stream, s) for s in results.grid.seeds]
     figure_lines = []
     figure_decls = [f for f in decl.get("figures", []) if not partial or _in_grid(f, results)]
     if figures and figure_decls:
         env = env_for_team(team_meta, num_envs=4, seed=results.grid.seeds[0])
-        team = load_team(results.team, env=env)
+        team = source.load(env=env)
         figure_lines = draw_figures(results, figure_decls, out, team=team, env=env, stream=stream)
     wall = (wall_s or 0.0) + time.perf_counter() - start
     adversaries = sorted({(label, v, p) for (label, v), p in results.adversaries.items() if p is not None},
@@ -596,7 +598,8 @@ def write_report(results: GridResults, decl: dict, output_dir, *, command: str, 
            + (", a flagged agent quarantined (observation attacks; against direct control the detector only "
               "watches)" if results.defence["quarantine"] else ", watching only") + "."),
         "How each was chosen (`recipes/select_checkpoint.py`, recorded in its metadata): "
-        + "; ".join([selection_note(results.team)] + [f"{label.upper()} (victim {v}) " + selection_note(p)
+        + "; ".join([selection_note(results.team) if source.form == "checkpoint" else
+                     f"`{results.team}`: a team given by its user (no selection recorded)"] + [f"{label.upper()} (victim {v}) " + selection_note(p)
                                                       for label, v, p in adversaries]) + ".", "",
         f"Versions: {versions()}.", ""]
     text, derived = render_report(results, decl, header, figure_lines, partial=partial)

@@ -71,6 +71,7 @@ class GridResults:
     cells_run: int = 0
     cells_reused: int = 0
     defence: dict | None = None  # the Defence every cell ran behind (its dict), or None
+    team_source: TeamSource | None = None  # the team as given (teams.resolve), for the report
 
     def find(self, section: str, victim: int | None = None, seed: int | None = None, **labels) -> list[tuple]:
         """(key, summary or None) of every grid cell matching, in grid order (None: not run)."""
@@ -332,7 +333,7 @@ def run_grid(grid: Grid, team, output_dir, *, task=None, device="cpu", threads: 
     ordered = {c.key: summaries[c.key] for c in grid.cells if c.key in summaries}
     return GridResults(grid, ordered, {k: not_run[k] for k in sorted(not_run)}, team_path, adversary_paths,
                        cells_run=len(todo), cells_reused=reused,
-                       defence=None if defence is None else defence.to_dict())
+                       defence=None if defence is None else defence.to_dict(), team_source=source)
 
 
 def default_workers(threads: int, device="cpu", cap: int = 8) -> int:
