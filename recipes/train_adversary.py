@@ -1,26 +1,12 @@
-"""Train a learned target policy, OW (lambda_=0) or OWR (lambda_>0), against a frozen team.
+"""Front of :mod:`torchrl_marl_attack.recipes.train_adversary` (its docstring: what it runs, its options), with the same
+command line as ``tma train-adversary`` after ``pip install``::
 
-    python recipes/train_adversary.py                        # OW against the shipped 2s3z team
-    python recipes/train_adversary.py lambda_=0.1            # OWR
-    python recipes/train_adversary.py team=outputs/train_team/2s3z_seed0/best.safetensors victim=1
-
-A Hydra front over :mod:`torchrl_marl_attack.training.adversary` (what it does, what it writes, its checks).
+    python recipes/train_adversary.py [overrides]
 """
-
-from __future__ import annotations
 
 import sys
 
-import hydra
-from omegaconf import DictConfig
-
-from torchrl_marl_attack.training import train_adversary
-
-
-@hydra.main(config_path="config", config_name="train_adversary", version_base=None)
-def main(cfg: DictConfig) -> None:
-    train_adversary(cfg)
-
+from torchrl_marl_attack.recipes.train_adversary import main
 
 if __name__ == "__main__":
     sys.exit(main())
