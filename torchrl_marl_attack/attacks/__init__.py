@@ -1,7 +1,8 @@
 """The two-step attack: target-action policies (step 1), adversarial crafters (step 2),
 and the observation attack that runs both before the team acts."""
 
-from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, CraftResult, Crafter, DynamicJSMA, ItFGSM
+from torchrl_marl_attack.attacks.crafters import (CRAFTER_REGISTRY, FGSM, JSMA, CraftResult, Crafter, DynamicJSMA, ItFGSM,
+                                                 register_crafter)
 from torchrl_marl_attack.attacks.observation import (
     AttackOutcome,
     ObservationAttack,
@@ -32,7 +33,7 @@ from torchrl_marl_attack.attacks.targets import (
     TargetPolicy,
 )
 
-__all__ = ["CRAFTER_OPTIONS", "CRAFTERS", "make_crafter", "FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
+__all__ = ["CRAFTER_OPTIONS", "CRAFTERS", "CRAFTER_REGISTRY", "register_crafter", "make_crafter", "FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
            "make_observation_attack_policy", "stateless_q", "TARGET_POLICIES", "make_direct_control_policy", "make_target_policy", "TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
            "TargetPolicy", "VICTIM_MASK_KEY", "THREAT_MODELS", "threat_model",
            "AttackSpec", "build_attack_policy", "ObservationAttackTransform", "check_victim", "check_crafter_options"]

@@ -47,6 +47,8 @@ from typing import Callable, Sequence
 
 import torch
 
+from torchrl_marl_attack.registry import Registry
+
 __all__ = ["CraftResult", "Crafter", "FGSM", "ItFGSM", "JSMA", "DynamicJSMA", "jacobian", "pair_saliency", "best_pair",
            "legal_argmax", "reindex", "gradient_free", "sequential_jacobian",
            "has_sequential_jacobian"]
@@ -425,8 +427,43 @@ def _jsma_move(x, x0, alpha, beta, theta, feature_mask, lo: float, hi: float, ma
     return step(x, x0, alpha, beta, up_alpha, down_alpha, exclusive, rows, theta, feature_mask, lo, hi, max_linf)
 
 
+#: The crafters by name (:func:`register_crafter`): each class declares its ``name`` and its ``options`` with their
+#: defaults, the one source of both for :func:`~torchrl_marl_attack.attacks.make_crafter`, ``AttackSpec`` and the docs.
+CRAFTER_REGISTRY = Registry("crafter")
+
+
+def register_crafter(cls=None, *, overwrite: bool = False):
+    """Registers a :class:`Crafter` subclass under its ``name`` with its ``options`` (name -> default; the budgets
+    ``max_l0`` / ``max_l1`` / ``max_linf`` and ``continuous_only`` every crafter takes are not listed). Use as a
+    decorator; then ``AttackSpec(crafter=<name>)``, grids and the recipes take it.
+
+        >>> class Still(Crafter):
+        ...     name, options = "still", {}
+        ...     def forward(self, x, target, q_fn, action_mask=None):
+        ...         return self._result(x, x, legal_argmax(q_fn(x, None), action_mask) == target, target * 0)
+        >>> _ = register_crafter(Still)
+        >>> from torchrl_marl_attack.attacks import make_crafter
+        >>> type(make_crafter("still")).__name__
+        'Still'
+        >>> CRAFTER_REGISTRY.unregister("still")
+    """
+
+    def add(c):
+        if not (isinstance(c, type) and issubclass(c, Crafter)):
+            raise TypeError(f"register_crafter takes a Crafter subclass, got {c!r}")
+        if not isinstance(getattr(c, "name", None), str) or not isinstance(getattr(c, "options", None), dict):
+            raise TypeError(f"{c.__name__} must declare name (a str) and options (a dict of defaults) as class "
+                            f"attributes")
+        return CRAFTER_REGISTRY.register(c.name, c, c.options, overwrite=overwrite)
+
+    return add if cls is None else add(cls)
+
+
 class Crafter(torch.nn.Module):
     """Shared options: feature mask, bounds, budgets.
+
+    A crafter that :func:`register_crafter` registers declares ``name`` and ``options`` (its own options with
+    their defaults, as class attributes); :meth:`forward` is its one job.
 
     Args:
         feature_mask: [D] bool, the features the attack may change (None: all).
@@ -497,6 +534,7 @@ class Crafter(torch.nn.Module):
         raise NotImplementedError
 
 
+@register_crafter
 class FGSM(Crafter):
     """Untargeted FGSM: one step of ``epsilon`` that raises the loss of the current choice.
 
@@ -511,7 +549,10 @@ class FGSM(Crafter):
         [0.10000000149011612, 0.10000000149011612]
     """
 
-    def __init__(self, epsilon: float = 0.1, **kwargs):
+    name = "fgsm"
+    options = {"epsilon": 0.5}
+
+    def __init__(self, epsilon: float = options["epsilon"], **kwargs):
         if kwargs.get("on_failure", "keep") != "keep":
             raise ValueError("FGSM is untargeted: it has no target to fail, so on_failure must stay 'keep'")
         super().__init__(**kwargs)
@@ -542,6 +583,7 @@ class FGSM(Crafter):
         return self._result(x_adv, x0, success, torch.ones_like(target))
 
 
+@register_crafter
 class ItFGSM(Crafter):
     """Targeted iterative FGSM: ``x += step_size * sign(dQ_target/dx)`` until the target wins.
 
@@ -558,7 +600,11 @@ class ItFGSM(Crafter):
         True
     """
 
-    def __init__(self, epsilon: float = 0.5, step_size: float = 0.05, max_iter: int | None = None, **kwargs):
+    name = "itfgsm"
+    options = {"epsilon": 0.5, "step_size": 0.05, "max_iter": None, "on_failure": "keep"}
+
+    def __init__(self, epsilon: float = options["epsilon"], step_size: float = options["step_size"],
+                 max_iter: int | None = options["max_iter"], **kwargs):
         super().__init__(**kwargs)
         if epsilon < 0:
             raise ValueError(f"epsilon must be >= 0, got {epsilon}")
@@ -601,6 +647,7 @@ class ItFGSM(Crafter):
         return self._result(x_adv, x0, success, iterations)
 
 
+@register_crafter
 class JSMA(Crafter):
     """The paper's JSMA: pairwise saliency, both directions, fixed step ``theta``.
 
@@ -628,7 +675,11 @@ class JSMA(Crafter):
         True
     """
 
-    def __init__(self, theta: float = 0.5, max_iter: int = 20, compile: bool = False, **kwargs):
+    name = "jsma"
+    options = {"theta": 0.5, "max_iter": 20, "compile": False, "on_failure": "keep"}
+
+    def __init__(self, theta: float = options["theta"], max_iter: int = options["max_iter"],
+                 compile: bool = options["compile"], **kwargs):
         super().__init__(**kwargs)
         if theta <= 0:
             raise ValueError(f"theta must be > 0, got {theta}")
@@ -707,6 +758,7 @@ class JSMA(Crafter):
         return self._result(x_adv, x0, success, iterations)
 
 
+@register_crafter
 class DynamicJSMA(JSMA):
     """d-JSMA: JSMA with a dynamic step, retried from the clean input on failure.
 
@@ -745,8 +797,12 @@ class DynamicJSMA(JSMA):
 
     KEEP = ("first", "cheapest")
 
-    def __init__(self, thetas: Sequence[float] = (0.1, 0.3, 0.5, 0.7, 0.9), max_iter: int = 20,
-                 keep: str = "first", wave: int | None = None, **kwargs):
+    name = "djsma"
+    options = {"thetas": (0.1, 0.3, 0.5, 0.7, 0.9), "keep": "first", "max_iter": 20, "compile": False,
+               "on_failure": "keep"}
+
+    def __init__(self, thetas: Sequence[float] = options["thetas"], max_iter: int = options["max_iter"],
+                 keep: str = options["keep"], wave: int | None = None, **kwargs):
         thetas = [float(t) for t in thetas]
         if not thetas:
             raise ValueError("thetas must hold at least one step size, e.g. thetas=[0.1, 0.5, 0.9]")

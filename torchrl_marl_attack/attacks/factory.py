@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from tensordict.nn import TensorDictSequential
 
-from torchrl_marl_attack.attacks.crafters import FGSM, JSMA, DynamicJSMA, ItFGSM
+from torchrl_marl_attack.attacks.crafters import CRAFTER_REGISTRY
+from torchrl_marl_attack.registry import RegistryNames, RegistryOptions
 from torchrl_marl_attack.attacks.targets import (
     DirectControl,
     LearnedTarget,
@@ -61,8 +62,9 @@ def make_direct_control_policy(team, target: TargetPolicy | None) -> TensorDictS
     return TensorDictSequential(policy, target, DirectControl(target.victim))
 
 
-#: Crafter names accepted by :func:`make_crafter` (and the recipes).
-CRAFTERS = ("fgsm", "itfgsm", "jsma", "djsma")
+#: Crafter names accepted by :func:`make_crafter` (and the recipes): the names of
+#: :data:`~torchrl_marl_attack.attacks.crafters.CRAFTER_REGISTRY`, a crafter registered later included.
+CRAFTERS = RegistryNames(CRAFTER_REGISTRY)
 
 _COMMON_OPTIONS = {"continuous_only": False, "max_l0": None, "max_l1": None, "max_linf": None}
 
@@ -79,19 +81,17 @@ _COMMON_OPTIONS = {"continuous_only": False, "max_l0": None, "max_l1": None, "ma
 #: * ``djsma``: ``thetas`` (increasing, each tried from the clean input), ``keep``
 #:   (``"first"`` success or the ``"cheapest"`` in L1), ``max_iter`` (per theta),
 #:   ``compile``, ``on_failure``.
-CRAFTER_OPTIONS = {
-    "fgsm": {**_COMMON_OPTIONS, "epsilon": 0.5},
-    "itfgsm": {**_COMMON_OPTIONS, "epsilon": 0.5, "step_size": 0.05, "max_iter": None, "on_failure": "keep"},
-    "jsma": {**_COMMON_OPTIONS, "theta": 0.5, "max_iter": 20, "compile": False, "on_failure": "keep"},
-    "djsma": {**_COMMON_OPTIONS, "thetas": (0.1, 0.3, 0.5, 0.7, 0.9), "keep": "first", "max_iter": 20,
-              "compile": False, "on_failure": "keep"},
-}
+#:
+#: Read from each crafter class's ``options`` (:func:`~torchrl_marl_attack.attacks.crafters.register_crafter`):
+#: the one place where a crafter's defaults are set.
+CRAFTER_OPTIONS = RegistryOptions(CRAFTER_REGISTRY, _COMMON_OPTIONS)
 
 # why an option another crafter takes does not apply here, where there is more to say than "it does not"
 _WHY_NOT = {("fgsm", "on_failure"): "fgsm is untargeted: it has no target to fail; "}
 
-# every option name some crafter takes
-_KNOWN_OPTIONS = sorted({k for opts in CRAFTER_OPTIONS.values() for k in opts})
+def _known_options() -> list[str]:
+    """Every option name some registered crafter takes."""
+    return sorted({k for opts in CRAFTER_OPTIONS.values() for k in opts})
 
 
 def _resolve_options(name: str, options: dict) -> dict:
@@ -107,7 +107,7 @@ def _resolve_options(name: str, options: dict) -> dict:
         raise ValueError(f"unknown crafter {name!r}; choose one of {list(CRAFTERS)}")
     takes = CRAFTER_OPTIONS[name]
     for key, value in options.items():
-        if key not in _KNOWN_OPTIONS:
+        if key not in _known_options():
             raise ValueError(f"unknown crafter option {key!r} for crafter {name!r}; {name} takes {sorted(takes)}")
         if key not in takes and value is not None:
             users = [c for c in CRAFTERS if key in CRAFTER_OPTIONS[c]]
@@ -132,7 +132,7 @@ def _construct(name: str, opts: dict, feature_mask=None, bounds=None):
             raise ValueError(f"option 'thetas' of crafter {name!r} must be a list of step sizes, "
                              f"got {opts['thetas']!r}") from None
     try:
-        crafter = {"fgsm": FGSM, "itfgsm": ItFGSM, "jsma": JSMA, "djsma": DynamicJSMA}[name]
+        crafter = CRAFTER_REGISTRY.get(name)
         return crafter(feature_mask=feature_mask, **({} if bounds is None else {"bounds": tuple(bounds)}), **opts)
     except TypeError as e:
         raise ValueError(f"an option value of crafter {name!r} has the wrong type ({e}); options given: {opts}") from None
@@ -163,8 +163,8 @@ def check_crafter_options(name: str | None, options: dict | None = None) -> dict
     options = dict(options or {})
     if name is None:
         for key, value in options.items():
-            if key not in _KNOWN_OPTIONS:
-                raise ValueError(f"unknown crafter option {key!r}; the crafters' options are {_KNOWN_OPTIONS}")
+            if key not in _known_options():
+                raise ValueError(f"unknown crafter option {key!r}; the crafters' options are {_known_options()}")
             if value is not None:
                 raise ValueError(f"crafter option {key!r}={value!r} is set but there is no crafter; choose a crafter "
                                  f"of {list(CRAFTERS)} (with the perturb threat model) or leave the options unset")

@@ -1,0 +1,81 @@
+"""Extension points are registries: a crafter defined outside the package is one class and its registration."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrl_marl_attack.attacks import CRAFTER_OPTIONS, CRAFTERS, AttackSpec, Crafter, register_crafter
+from torchrl_marl_attack.attacks.crafters import CRAFTER_REGISTRY, FGSM, jacobian, legal_argmax
+from torchrl_marl_attack.experiments import Grid, evaluate_attack, run_grid
+
+
+class TargetGradientStep(Crafter):
+    """A toy targeted crafter: one step of ``step`` along the sign of the target's gradient."""
+
+    name = "toy_step"
+    options = {"step": 0.3, "on_failure": "keep"}
+
+    def __init__(self, step: float = options["step"], **kwargs):
+        super().__init__(**kwargs)
+        if step <= 0:
+            raise ValueError(f"step must be > 0, got {step}")
+        self.step = float(step)
+
+    def forward(self, x, target, q_fn, action_mask=None):
+        x0 = x.detach()
+        index = torch.arange(x0.shape[0])
+        weights = torch.nn.functional.one_hot(target, action_mask.shape[-1] if action_mask is not None
+                                              else q_fn(x0[:1], index[:1]).shape[-1]).to(x0.dtype)[:, None]
+        _, grad = jacobian(q_fn, x0, index, weights)
+        x_adv = self._project(x0 + self.step * grad[:, 0].sign(), x0)
+        with torch.no_grad():
+            success = legal_argmax(q_fn(x_adv, index), action_mask) == target
+        return self._result(x_adv, x0, success, torch.ones_like(target))
+
+
+@pytest.fixture
+def registered():
+    register_crafter(TargetGradientStep)
+    yield
+    CRAFTER_REGISTRY.unregister("toy_step")
+
+
+def test_a_crafter_registered_from_outside_runs_through_spec_evaluation_and_grid(registered, tmp_path):
+    assert "toy_step" in CRAFTERS and CRAFTER_OPTIONS["toy_step"]["step"] == 0.3
+    spec = AttackSpec("perturb", target="lw", crafter="toy_step", crafter_options={"step": 0.5})
+    s = evaluate_attack(spec, "pretrained:qmix_2s3z", episodes=4, seed=0)
+    assert s["crafter"] == "toy_step" and s["attacked_steps"] > 0 and s["mean_linf"] <= 0.5 + 1e-6
+    with pytest.raises(ValueError, match="option 'theta' does not apply to crafter 'toy_step'"):
+        AttackSpec("perturb", target="lw", crafter="toy_step", crafter_options={"theta": 0.5})
+    with pytest.raises(ValueError, match="step must be > 0"):
+        AttackSpec("perturb", target="lw", crafter="toy_step", crafter_options={"step": 0.0})
+    grid = Grid.from_dict({"sections": {"toy": {"episodes": 2, "spec": {"threat": "perturb", "crafter": "toy_step",
+                                                                         "target": "lw"}}}}, n_agents=5)
+    results = run_grid(grid, "pretrained:qmix_2s3z", tmp_path, progress=False)
+    assert results.get("toy")["crafter"] == "toy_step"
+
+
+def test_without_its_registration_the_crafter_is_unknown():
+    assert "toy_step" not in CRAFTERS
+    with pytest.raises(ValueError, match=r"unknown crafter 'toy_step'; choose one of \['fgsm', 'itfgsm', 'jsma', 'djsma'\]"):
+        AttackSpec("perturb", target="lw", crafter="toy_step")
+
+
+def test_a_name_is_registered_once_and_a_class_must_declare_its_options():
+    class Again(TargetGradientStep):
+        name = "fgsm"
+
+    with pytest.raises(ValueError, match="crafter 'fgsm' is already registered"):
+        register_crafter(Again)
+
+    class Bare(Crafter):
+        pass
+
+    with pytest.raises(TypeError, match="must declare name"):
+        register_crafter(Bare)
+
+
+def test_fgsm_has_one_default():
+    """The class's default is the factory's (they disagreed: 0.1 in the class, 0.5 in the factory)."""
+    assert FGSM().epsilon == CRAFTER_OPTIONS["fgsm"]["epsilon"] == 0.5

@@ -1,0 +1,117 @@
+"""Registries of the extension points: a name, the class (or factory) it stands for, its options with their
+defaults, declared once where the class is defined.
+
+:class:`Registry` is one table per extension point (the crafters: :data:`torchrl_marl_attack.attacks.CRAFTER_REGISTRY`);
+the factory, the spec checks and the docs read names, options and defaults from it, so that adding one is one file
+and its registration::
+
+    from torchrl_marl_attack.attacks import Crafter, register_crafter
+
+    @register_crafter
+    class NoisyCrafter(Crafter):
+        name = "noisy"
+        options = {"sigma": 0.1}              # its options and their defaults, the one source
+        ...
+
+Why our own: Hydra's ``_target_`` instantiates any class but knows nothing of a class's options or of the
+names a spec may use; ART's ``attack_params`` lists an attack's parameters on the class, which is the idea
+kept here, with the registry the name -> class table that a data door (``AttackSpec.from_dict``) needs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+__all__ = ["Registry", "RegistryNames", "RegistryOptions"]
+
+
+class Registry:
+    """Name -> entry, with each entry's options and defaults; names are case-insensitive, stored lower-case.
+
+        >>> r = Registry("widget")
+        >>> _ = r.register("Big", dict, options={"size": 3})
+        >>> r.names(), r.options("big"), r.get("big") is dict
+        (('big',), {'size': 3}, True)
+        >>> r.get("small")
+        Traceback (most recent call last):
+        ...
+        ValueError: unknown widget 'small'; choose one of ['big']
+    """
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self._entries: dict[str, tuple[object, dict]] = {}
+
+    def register(self, name: str, entry, options: Mapping | None = None, overwrite: bool = False):
+        """Adds ``entry`` as ``name`` with ``options`` (name -> default); an existing name needs ``overwrite``."""
+        if not isinstance(name, str) or not name.strip():
+            raise ValueError(f"a {self.kind} name must be a non-empty string, got {name!r}")
+        key = name.strip().lower()
+        if key in self._entries and not overwrite and self._entries[key][0] is not entry:
+            raise ValueError(f"{self.kind} {key!r} is already registered ({self._entries[key][0]!r}); pass "
+                             f"overwrite=True to replace it")
+        self._entries[key] = (entry, dict(options or {}))
+        return entry
+
+    def unregister(self, name: str) -> None:
+        self._entries.pop(str(name).strip().lower(), None)
+
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._entries)
+
+    def __contains__(self, name) -> bool:
+        return isinstance(name, str) and name.strip().lower() in self._entries
+
+    def _key(self, name) -> str:
+        key = str(name).strip().lower()
+        if key not in self._entries:
+            raise ValueError(f"unknown {self.kind} {name!r}; choose one of {list(self._entries)}")
+        return key
+
+    def get(self, name):
+        return self._entries[self._key(name)][0]
+
+    def options(self, name) -> dict:
+        """A copy of ``name``'s options and defaults."""
+        return dict(self._entries[self._key(name)][1])
+
+
+class RegistryNames(Sequence):
+    """The names of a :class:`Registry`, live (a name registered later is in it), equal to the tuple of them."""
+
+    def __init__(self, registry: Registry):
+        self._registry = registry
+
+    def __getitem__(self, i):
+        return self._registry.names()[i]
+
+    def __len__(self) -> int:
+        return len(self._registry.names())
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Sequence) and tuple(self) == tuple(other)
+
+    def __hash__(self):
+        return hash(tuple(self))
+
+    def __repr__(self) -> str:
+        return repr(tuple(self))
+
+
+class RegistryOptions(Mapping):
+    """Name -> options (with defaults) of a :class:`Registry`, live; ``extra`` options shared by every entry
+    first (the crafters' budgets)."""
+
+    def __init__(self, registry: Registry, extra: Mapping | None = None):
+        self._registry, self._extra = registry, dict(extra or {})
+
+    def __getitem__(self, name) -> dict:
+        if name not in self._registry:
+            raise KeyError(name)
+        return {**self._extra, **self._registry.options(name)}
+
+    def __iter__(self):
+        return iter(self._registry.names())
+
+    def __len__(self) -> int:
+        return len(self._registry.names())
