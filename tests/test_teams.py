@@ -324,3 +324,22 @@ def test_a_report_of_a_module_team_names_it_and_has_its_figures(tmp_path):
     report = (tmp_path / "out" / "REPORT.md").read_text()
     assert "my VDN" in report and "no selection recorded" in report and "| lw |" in report
     assert (tmp_path / "out" / "eps.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("share_params", [True, False], ids=["shared", "per-agent"])
+def test_a_decentralised_multiagent_mlp_gets_each_agents_analytic_jacobian(share_params):
+    from torchrl_marl_attack.attacks.crafters import jacobian
+
+    policy = vdn_policy(seed=3, share_params=share_params)
+    team = TorchRLTeam(policy, task=TASK)
+    generic = TorchRLTeam(policy, task=TASK)
+    generic._agent_network = lambda agent: None  # the autograd path through the whole module
+    td = TensorDict({G: {"observation": torch.randn(6, N_AGENTS, OBS)}}, [6])
+    x, index = torch.randn(6, OBS), torch.arange(6)
+    for agent in range(N_AGENTS):
+        fast = team.q_function(td, agent)
+        assert hasattr(fast, "jacobian")
+        q_a, j_a = jacobian(fast, x, index)
+        q_g, j_g = jacobian(generic.q_function(td, agent), x, index)
+        torch.testing.assert_close(q_a, q_g, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(j_a, j_g, rtol=1e-5, atol=1e-6)

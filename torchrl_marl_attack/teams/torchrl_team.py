@@ -139,6 +139,7 @@ class TorchRLTeam(TeamProtocol):
         self.label = label or f"torchrl:{type(module).__name__}"
         self._n_agents, self._n_actions = n_agents, n_actions
         self._jacobian_net = self._shared_sequential()
+        self._agent_nets: dict[int, torch.nn.Module | None] = {}
 
     @staticmethod
     def _metadata(task) -> dict:
@@ -243,15 +244,42 @@ class TorchRLTeam(TeamProtocol):
             return part.module
         return None
 
+    def _agent_network(self, agent: int):
+        """``agent``'s own network where the score part is one decentralised TorchRL ``MultiAgentMLP``
+        (``centralised=False``: each agent's scores read its own observation only; shared or per-agent
+        parameters) of Linear / ReLU / Tanh layers: an ``nn.Sequential`` with that agent's parameters, whose
+        analytic Jacobian serves the crafters. None otherwise (the autograd path)."""
+        if agent in self._agent_nets:
+            return self._agent_nets[agent]
+        import copy
+
+        from torchrl.modules import MultiAgentMLP
+
+        from torchrl_marl_attack.attacks.crafters import has_sequential_jacobian
+
+        net, part = None, self.scores
+        if isinstance(part, TensorDictSequential) and len(part.module) == 1:
+            part = part.module[0]
+        mlp = getattr(part, "module", None)
+        if (type(part) is TensorDictModule and isinstance(mlp, MultiAgentMLP) and not mlp.centralized
+                and [_key(k) for k in part.in_keys] == [self.obs_key]
+                and [_key(k) for k in part.out_keys] == [self.score_key]):
+            candidate = copy.deepcopy(mlp._empty_net)
+            (mlp.params if mlp.share_params else mlp.params[agent]).to_module(candidate, preserve_module_state=False)
+            net = candidate if has_sequential_jacobian(candidate) else None
+        self._agent_nets[agent] = net
+        return net
+
     def q_function(self, tensordict: TensorDictBase, agent: int):
         """``q_fn(x, index)``: ``agent``'s scores for candidate observations ``x`` [M, obs] in the battles
         ``index`` [M] of ``tensordict`` (its recurrent state and every other input as they are, constants);
         the score part runs on those battles with ``agent``'s observation replaced by ``x``. Differentiable
-        in ``x`` through autograd; where the score part is one shared ``nn.Sequential``, with its analytic
-        Jacobian too (``q_fn.jacobian``)."""
+        in ``x`` through autograd; where the score part is one shared ``nn.Sequential`` or a decentralised
+        ``MultiAgentMLP`` (:meth:`_agent_network`), the agent's own network with its analytic Jacobian
+        (``q_fn.jacobian``)."""
         from torchrl_marl_attack.attacks.crafters import compiled_sequential_jacobian, sequential_jacobian
 
-        net = self._jacobian_net
+        net = self._jacobian_net if self._jacobian_net is not None else self._agent_network(agent)
         if net is not None:
             def q_fn(x, index):
                 return net(x)
