@@ -1,8 +1,7 @@
 """The docs page of the TorchRL example teams: their robustness reports, checked against their own loop.
 
     python examples/torchrl_teams.py train vdn --frames 1500000 --out runs/examples/vdn    # (and ippo, gru)
-    PYTHONPATH=. python recipes/robustness.py team=runs/examples/vdn/team.yaml output_dir=runs/robustness/vdn \
-        episodes=200 workers=1 threads=1
+    PYTHONPATH=. python recipes/robustness.py team=runs/examples/vdn/team.yaml output_dir=runs/robustness/vdn episodes=200
     PYTHONPATH=. python recipes/train_adversary.py team=runs/examples/vdn/team.yaml lambda_=0.02 use_state=true \\
         total_steps=300000 eval.interval=50000 eval.episodes=128 output_dir=runs/adversary/vdn_owr
     PYTHONPATH=. python examples/torchrl_teams_report.py --runs runs --out docs/results/torchrl-teams.md
@@ -128,13 +127,18 @@ def render(rows: list[dict], command: str) -> str:
         lines.append(f"| {r['label']} | {r['clean']:.2f} | {r['own_loop']:.2f} ({'yes' if r['own_loop'] == r['clean'] else 'NO'}) "
                      f"| {r['random_victim']:.2f} | {r['lw_direct']:.2f} | {r['djsma_lw_success']:.1%} | "
                      f"{r['djsma_lw_l1']:.2f} | {r['djsma_lw']:.2f} | {r['random_victim'] - r['djsma_lw']:.2f} | {owr} |")
-    lines += ["", "`own loop`: the same episodes played by TorchRL's `VmasEnv` seeded as the report's env and "
+    usage = __doc__.split("\n\n")[1]  # the commands of this module's docstring: the whole pipeline
+    lines += ["", "The pipeline, from a checkout (`runs/` is any folder; the teams take 6-8 min each on one CPU "
+              "thread, a report 2-4 min, an adversary 3-5 min):", "", "```bash", *[l[4:] for l in usage.splitlines()],
+              "```", "", "`own loop`: the same episodes played by TorchRL's `VmasEnv` seeded as the report's env and "
               "`env.rollout` with the team's module as it is (`ExplorationType.DETERMINISTIC`); `equal?` compares "
               "the two means exactly. The OWR adversaries (observation and state) were trained by "
               "`recipes/train_adversary.py team=<team.yaml> lambda_=... use_state=true total_steps=300000`; each "
               "team's is chosen among the best and final checkpoints of its runs by `score_candidates` (the "
               "`select_checkpoint` recipe's function) on 200 episodes of the `select` stream; its cells play the "
-              "report's battles. Each team's full report (every victim, the FGSM / it-FGSM sweeps, the L1 budget curve) "
+              "report's battles. For the policy-based teams (IPPO, GRU), whose scores are logits, runs of lambda 0.02 "
+              "(the 2s3z adversaries' setting) and 0.001 were both candidates: OWR's regulariser is the squared "
+              "score gap, which is on a larger scale for logits than for Q-values. Each team's full report (every victim, the FGSM / it-FGSM sweeps, the L1 budget curve) "
               "is its `REPORT.md`.", ""]
     return "\n".join(lines)
 

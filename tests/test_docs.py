@@ -24,3 +24,24 @@ def test_the_tutorials_code_runs(page, capsys):
         exec(compile(block, str(page), "exec"), namespace)
     out = capsys.readouterr().out
     assert "victim took the target" in out or page.stem != "attack-your-torchrl-team"
+
+
+def test_the_docs_build_strict(tmp_path):
+    """The site builds with ``mkdocs build --strict``: a broken link, a page missing from the nav's files or an
+    API reference that does not resolve fails here (and in CI)."""
+    import subprocess
+    import sys
+
+    root = DOCS.parent
+    run = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+                         cwd=root, capture_output=True, text=True, timeout=600, env={**__import__("os").environ,
+                                                                                     "NO_MKDOCS_2_WARNING": "1"})
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    assert (tmp_path / "site" / "reference" / "api" / "index.html").exists()
+
+
+def test_no_work_diary_or_tracker_numbers_in_the_readme_and_docs():
+    """A reader outside has neither the work diary nor the tracker: no "session 18", no "issue 15"."""
+    pages = [DOCS.parent / "README.md", *sorted(DOCS.rglob("*.md"))]
+    found = [(p.name, m.group(0)) for p in pages for m in re.finditer(r"(?i)\b(session|issue)[ -]\d+", p.read_text())]
+    assert not found, found[:10]

@@ -53,7 +53,8 @@ class ObservationAttackTransform(Transform):
         >>> env = team.wrap_env(tma.make_env("2s3z", num_envs=4, seed=0))
         >>> env = env.append_transform(ObservationAttackTransform(AttackSpec("perturb", target="lw", crafter="djsma"), team))
         >>> td = env.rollout(3, team.policy(), break_when_any_done=False)
-        >>> td["attack", "l1"].shape, bool((td["attack", "clean_observation"] != td["agents", "observation"][..., 0, :]).any())
+        >>> seen = td.get(("agents", "observation"))[:, :, 0]   # what agent 0 saw
+        >>> td["attack", "l1"].shape, bool((td["attack", "clean_observation"] != seen).any())
         (torch.Size([4, 3]), True)
     """
 
