@@ -427,7 +427,7 @@ class Battle:
         # state is transposed back at the end. Why: torch's CPU loops run along the innermost
         # dimension; with the battles outermost every broadcast against a unit table, every
         # [side, other side] block and every reduction over units ran loops of 5-10 elements
-        # (`python benchmarks/eager_cpu_facts.py`). Each value is computed by the same
+        # (`python tools/eager_cpu_facts.py`). Each value is computed by the same
         # elementwise expression as before, so the results are bit for bit the same.
         x, y = self.pos[..., 0].t().contiguous(), self.pos[..., 1].t().contiguous()  # [U, B]
         alive = self.alive.t().contiguous()
@@ -646,7 +646,7 @@ def _unit_major_distances(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
 
 # Why not torch.where, float * bool and min(dim) in the unit-major step: on the CPU (torch
 # 2.13) they run unvectorised loops, 1.7, 0.4 and 1.2 ms per 400k floats against 0.1 ms for
-# an add (`python benchmarks/eager_cpu_facts.py`); the same selections made with integer bit
+# an add (`python tools/eager_cpu_facts.py`); the same selections made with integer bit
 # masks, and the minimum from amin, are vectorised and give the very same bits. Other devices
 # and dtypes use torch's own ops.
 _SAME_SIZE_INT = {torch.float32: torch.int32, torch.float64: torch.int64, torch.int64: torch.int64,
@@ -730,7 +730,7 @@ def _first_min(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 #: the float lanes of torch's vectorised innermost sum, by CPU capability, where
-#: benchmarks/eager_cpu_facts.py verified the order below (others use torch's sum)
+#: tools/eager_cpu_facts.py verified the order below (others use torch's sum)
 _INNER_SUM_LANES = {"AVX2": 8}
 _CAPABILITY = torch.backends.cpu.get_cpu_capability()
 

@@ -3,7 +3,7 @@
 ``torch.compile`` (inductor) fuses elementwise work into its own loops. For most of the battle's
 ops that changes nothing in the result, but not for two: eager float32 ``sqrt`` on the CPU build
 is not correctly rounded for about one input in six (MKL's vector math) while inductor's is, and
-``linalg.vector_norm`` and ``sum`` reduce in their own order (``python benchmarks/eager_cpu_facts.py
+``linalg.vector_norm`` and ``sum`` reduce in their own order (``python tools/eager_cpu_facts.py
 --compile``); the battle writes its sums over units as explicit adds in eager's order where that
 order is verified (AVX2), and takes eager's own sum, :func:`eager_sum_last`, where it is not.
 Registered as custom operators they stay opaque to the compiler: it calls the eager kernel, and a

@@ -24,7 +24,7 @@ query_thetas: [0.5, 1.0, 2.0]
 query_max_iter: 20
 spsa_directions: 32          # random +-1 directions per estimate (SPSA)
 reuse: 8                     # consecutive JSMA iterations one estimate serves
-spsa_directions_chosen: 64   # the queries_chosen section's: the lowest win rate of 48/56/64 directions (reuse 8) on 1000 select battles, 5.4 / 6.6 / 4.8% at 154 / 174 / 192 queries (python benchmarks/query_directions.py --settings 48/8 56/8 64/8 --battles 1000; within each other's intervals)
+spsa_directions_chosen: 64   # the queries_chosen section's: the lowest win rate of 48/56/64 directions (reuse 8) on 1000 select battles, 5.4 / 6.6 / 4.8% at 154 / 174 / 192 queries (python tools/query_directions.py --settings 48/8 56/8 64/8 --battles 1000; within each other's intervals)
 episodes_queries_chosen: 1000
 fd_step: 0.01                # the probe size
 query_budgets: [40, 80, 120, 200, 400]  # the curve's per-step query caps (one SPSA estimate costs directions + 1)
@@ -34,8 +34,8 @@ l1_caps_none: [2.0, 4.0, 8.33, 16.0, 30.0, null]  # JSMA and it-FGSM: the same c
 jsma_theta: 0.9              # the paper's largest fixed theta
 l0_caps: [2, 4, 8, 16]
 linf_caps: [0.25, 0.5, 1.0, 1.5]
-gap_threshold: 0.13          # the timed rule's Q-value gap: about the 75th percentile of the shipped victim's (benchmarks/victim_gaps.py: 0.127)
-advantage_threshold: 0.3    # the learned timing's value gain: the lowest win rate at 0.25 and 0.5 on the select stream (python benchmarks/timing_threshold.py)
+gap_threshold: 0.13          # the timed rule's Q-value gap: about the 75th percentile of the shipped victim's (tools/victim_gaps.py: 0.127)
+advantage_threshold: 0.3    # the learned timing's value gain: the lowest win rate at 0.25 and 0.5 on the select stream (python tools/timing_threshold.py)
 step_fractions: [0.1, 0.25, 0.5]  # the most of each battle's steps attacked
 joint_adversary: pretrained:owr_2s3z_joint  # OWR for both Stalkers at once, one network (victims [0, 1]; command in README)
 episodes_joint: 1000         # direct control by the joint adversary (cheap: no crafter)

@@ -31,7 +31,7 @@ sections:
                             fd_step: "${fd_step}"}}
     axes:
       target: {values: [lw, owr]}
-  queries_chosen:             # d-JSMA+OWR with the SPSA directions chosen on the select stream (benchmarks/query_directions.py)
+  queries_chosen:             # d-JSMA+OWR with the SPSA directions chosen on the select stream (tools/query_directions.py)
     episodes: ${episodes_queries_chosen}
     spec: {threat: perturb, crafter: djsma, target: owr, access: queries,
            crafter_options: {thetas: "${query_thetas}", max_iter: "${query_max_iter}", on_failure: "${on_failure}"},
@@ -259,7 +259,7 @@ report:
         - {header: every victim on target, metric: target_success_rate, format: pct}
         - {header: mean L1 (all victims), metric: mean_l1, format: num}
     - title: "A budget of attacked steps: OWR on at most a fraction of each battle's steps"
-      text: "gap: attack where the victim's Q-value gap over its legal actions is at least ${gap_threshold} (the strategically-timed rule); advantage: attack where the every-step OWR adversary values its target above the victim's own action (its \"do not attack\") by at least ${advantage_threshold} (chosen on the select stream by benchmarks/timing_threshold.py); learned: an adversary trained under the budget (its actions the victim's plus \"do not attack\", its budget in its input; ${budget_adversary}); random: with probability the fraction; all never above the fraction of a battle's steps so far."
+      text: "gap: attack where the victim's Q-value gap over its legal actions is at least ${gap_threshold} (the strategically-timed rule); advantage: attack where the every-step OWR adversary values its target above the victim's own action (its \"do not attack\") by at least ${advantage_threshold} (chosen on the select stream by tools/timing_threshold.py); learned: an adversary trained under the budget (its actions the victim's plus \"do not attack\", its budget in its input; ${budget_adversary}); random: with probability the fraction; all never above the fraction of a battle's steps so far."
       rows:
         - {each: {section: timing_direct, axis: [rule, fraction]}, label: "direct control, {rule}, at most {fraction}"}
         - {label: "direct control, learned (trained under the budget), at most 0.25", cell: {section: timing_learned_direct}}

@@ -3,9 +3,9 @@
 The threats grid (``recipes/config/threats.yaml``) reports timed attacks on the report stream;
 their thresholds are chosen here, on battles of the ``select`` stream, which the report never plays::
 
-    python benchmarks/timing_threshold.py                                   # advantage rule, direct OWR
-    python benchmarks/timing_threshold.py --timing gap --thresholds 0.05 0.1 0.13 0.2
-    python benchmarks/timing_threshold.py --fractions 0.25 --battles 500
+    python tools/timing_threshold.py                                   # advantage rule, direct OWR
+    python tools/timing_threshold.py --timing gap --thresholds 0.05 0.1 0.13 0.2
+    python tools/timing_threshold.py --fractions 0.25 --battles 500
 
 Prints, per budget (``fraction``) and threshold, the team's win rate, its mean return and the share
 of steps attacked; the lowest win rate per budget is marked.

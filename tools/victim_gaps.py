@@ -1,7 +1,7 @@
 """The victim's preference gap on clean battles: where the strategically-timed rule's threshold comes from.
 
-    python benchmarks/victim_gaps.py                       # shipped team, victim 0, 64 battles of the eval stream
-    python benchmarks/victim_gaps.py --team outputs/train_team/2s3z_seed2/best.safetensors --victim 1
+    python tools/victim_gaps.py                       # shipped team, victim 0, 64 battles of the eval stream
+    python tools/victim_gaps.py --team outputs/train_team/2s3z_seed2/best.safetensors --victim 1
 
 Prints quantiles of max - min of the victim's clean Q-values over its legal actions, over the steps
 where it has a choice (``attacks.timing``'s ``gap`` rule attacks from ``threshold`` up). The eval

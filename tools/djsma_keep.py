@@ -1,7 +1,7 @@
 """How often d-JSMA's first success (keep="first", the paper's rule) is not its cheapest.
 
-    python benchmarks/djsma_keep.py                # 4096 inputs, seed 0 (about 2 min, one thread)
-    python benchmarks/djsma_keep.py --batch 512
+    python tools/djsma_keep.py                # 4096 inputs, seed 0 (about 2 min, one thread)
+    python tools/djsma_keep.py --batch 512
 
 On the problem of ``crafter_speed.py`` (a random 96-64-64-11 ReLU network, random inputs
 in [-1, 1], targets other than the clean choice), with its budget (50 iterations, L0 40):
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
 from crafter_speed import make_problem  # noqa: E402
 
 from torchrl_marl_attack.attacks import JSMA, DynamicJSMA, stateless_q  # noqa: E402

@@ -3,8 +3,8 @@
 The threats grid (``recipes/config/threats.yaml``) reports on the report stream; the SPSA directions
 of its ``queries_chosen`` section are chosen here, on battles of the ``select`` stream::
 
-    python benchmarks/query_directions.py                                # 32/8, 48/8, 32/4, 64/8
-    python benchmarks/query_directions.py --settings 48/8 48/6 --battles 500
+    python tools/query_directions.py                                # 32/8, 48/8, 32/4, 64/8
+    python tools/query_directions.py --settings 48/8 48/6 --battles 500
 
 Each setting is ``directions/reuse`` (random +-1 directions per estimate / iterations one estimate
 serves); the crafter is the threats grid's query-only d-JSMA (thetas 0.5, 1, 2; 20 iterations

@@ -1,7 +1,7 @@
 """Facts of eager torch on this CPU that bound a bit-identical faster battle step (issue 16).
 
-    python benchmarks/eager_cpu_facts.py              # about 10 s
-    python benchmarks/eager_cpu_facts.py --compile    # also torch.compile's sqrt and sum (about 30 s more)
+    python tools/eager_cpu_facts.py              # about 10 s
+    python tools/eager_cpu_facts.py --compile    # also torch.compile's sqrt and sum (about 30 s more)
 
 Prints, at the battle's pair shape (4096 battles x 10 x 10 units, float32, one thread):
 
