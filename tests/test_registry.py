@@ -79,3 +79,54 @@ def test_a_name_is_registered_once_and_a_class_must_declare_its_options():
 def test_fgsm_has_one_default():
     """The class's default is the factory's (they disagreed: 0.1 in the class, 0.5 in the factory)."""
     assert FGSM().epsilon == CRAFTER_OPTIONS["fgsm"]["epsilon"] == 0.5
+
+
+
+def _make_rank_loss():
+    from torchrl_marl_attack.objectives import OWRLoss
+
+    class RankOWR(OWRLoss):
+        calls = 0
+
+        def d_diff(self, q_adv, victim_q, legal):
+            RankOWR.calls += 1
+            pi = torch.softmax(q_adv.masked_fill(~legal, -torch.inf) / self.tau, dim=-1)
+            better = (victim_q[..., None, :] > victim_q[..., :, None]) & legal[..., None, :]  # [*, a, b]: b beats a
+            rank = better.float().sum(-1) / legal.float().sum(-1, keepdim=True).clamp(min=1)
+            return -(pi * rank).sum(-1)
+
+    return RankOWR
+
+
+def _train(tmp_path, name):
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from torchrl_marl_attack.training import train_adversary
+
+    cfg = OmegaConf.load(Path(__file__).parent.parent / "recipes" / "config" / "train_adversary.yaml")
+    cfg.pop("hydra")
+    cfg.merge_with(OmegaConf.from_dotlist([
+        "total_steps=2560", "eval.interval=2560", "eval.episodes=4", "buffer.warmup=640", "env.num_envs=16",
+        "lambda_=0.1", "threads=1", f"loss.name={name}", f"output_dir={tmp_path / 'adv'}"]))
+    return train_adversary(cfg)
+
+
+def test_a_loss_registered_from_outside_trains_an_adversary(tmp_path):
+    from torchrl_marl_attack.objectives import ADVERSARY_LOSSES, register_adversary_loss
+
+    RankOWR = _make_rank_loss()
+    register_adversary_loss("rank_owr")(RankOWR)
+    try:
+        summary = _train(tmp_path, "rank_owr")
+    finally:
+        ADVERSARY_LOSSES.unregister("rank_owr")
+    assert RankOWR.calls > 0 and "win_rate" in summary  # its regulariser ran in the updates
+    assert (tmp_path / "adv" / "best.safetensors").exists()
+
+
+def test_without_its_registration_the_loss_is_refused_before_any_battle(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown adversary loss 'rank_owr'; choose one of \['owr'\]"):
+        _train(tmp_path, "rank_owr")
+    assert not (tmp_path / "adv").exists()

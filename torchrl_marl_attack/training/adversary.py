@@ -55,7 +55,7 @@ from torchrl_marl_attack.attacks.timing import (BUDGET_ATTACKED_KEY, BUDGET_KEY,
 from torchrl_marl_attack.defences.defence import Defence
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import AnnealedEGreedy
-from torchrl_marl_attack.objectives import OWRLoss
+from torchrl_marl_attack.objectives import adversary_loss_class
 from torchrl_marl_attack.pretrained import (adversary_budget, env_for_team, load_adversary, make_adversary_network,
                                             resolve_adversary_path, save_adversary, trained_enemy_ai)
 from torchrl_marl_attack.teams.resolve import team_source
@@ -224,7 +224,8 @@ def train_adversary(cfg: DictConfig) -> dict:
         else:
             network.load_state_dict(init.network.state_dict())
     value_module = TensorDictModule(network, in_keys=["observation"], out_keys=["action_value"])
-    loss = OWRLoss(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q,
+    loss_class = adversary_loss_class(cfg.loss.get("name"), cfg.loss.get("_target_"))  # a user's loss by name or class
+    loss = loss_class(value_module, lambda_=cfg.lambda_, tau=cfg.tau, double_q=cfg.loss.double_q,
                    regulariser=str(cfg.get("regulariser", "softmax")), joint=victims is not None)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
     updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
@@ -335,7 +336,8 @@ def train_adversary(cfg: DictConfig) -> dict:
                 updater.step()
                 updates += 1
             for k in ("loss", "loss_td", "loss_regulariser", "d_diff"):
-                logger.log_scalar(f"train/{k}", out_td[k].item(), step=step)
+                if k in out_td.keys():  # a user's loss writes "loss" at least
+                    logger.log_scalar(f"train/{k}", out_td[k].item(), step=step)
             logger.log_scalar("train/epsilon", float(exploration.eps), step=step)
             logger.log_scalar("train/lr", optimiser.param_groups[0]["lr"], step=step)
         collector.update_policy_weights_()

@@ -53,6 +53,8 @@ buffer:
   updates_per_batch: 8         # gradient steps per collector batch (32 x 20 env steps)
   warmup: 5000
 loss:
+  name: owr                    # a loss of torchrl_marl_attack.objectives.ADVERSARY_LOSSES (register_adversary_loss),
+                               # or _target_: package.module.Class (a LossModule taking OWRLoss's arguments)
   gamma: 0.99
   double_q: true
 exploration:
