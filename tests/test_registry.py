@@ -130,3 +130,30 @@ def test_without_its_registration_the_loss_is_refused_before_any_battle(tmp_path
     with pytest.raises(ValueError, match=r"unknown adversary loss 'rank_owr'; choose one of \['owr'\]"):
         _train(tmp_path, "rank_owr")
     assert not (tmp_path / "adv").exists()
+
+
+def test_train_team_chooses_its_loss_by_name_or_class(tmp_path):
+    from pathlib import Path
+
+    from torchrl_marl_attack.experiments import compose_config
+    from torchrl_marl_attack.objectives import TEAM_LOSSES, RecurrentQMixerLoss, register_team_loss
+    from torchrl_marl_attack.training import train_team
+
+    class CountingQMixerLoss(RecurrentQMixerLoss):
+        calls = 0
+
+        def forward(self, tensordict):
+            CountingQMixerLoss.calls += 1
+            return super().forward(tensordict)
+
+    cfg = compose_config(Path(__file__).parent.parent / "recipes" / "config", "train_team", [
+        "map=3m", "total_steps=1280", "eval.interval=1280", "eval.episodes=4", "buffer.warmup_episodes=8",
+        "buffer.batch_episodes=4", "threads=1", "loss.name=counting", f"output_dir={tmp_path / 'team'}"])
+    with pytest.raises(ValueError, match=r"unknown team loss 'counting'; choose one of \['recurrent_qmix'\]"):
+        train_team(cfg)
+    register_team_loss("counting")(CountingQMixerLoss)
+    try:
+        train_team(cfg)
+    finally:
+        TEAM_LOSSES.unregister("counting")
+    assert CountingQMixerLoss.calls > 0

@@ -45,7 +45,7 @@ from torchrl_marl_attack.data import EPISODE_KEYS, EpisodeAssembler
 from torchrl_marl_attack.defences import FORCED_KEY, make_training_attack
 from torchrl_marl_attack.evaluation import evaluate
 from torchrl_marl_attack.modules import AgentQNetwork, make_exploration, make_mixer, make_team_policy, team_env
-from torchrl_marl_attack.objectives import RecurrentQMixerLoss
+from torchrl_marl_attack.objectives import team_loss_class
 from torchrl_marl_attack.pretrained import load_team, resolve_team_path, save_team
 from torchrl_marl_attack.envs.tasks import make_task_env
 from torchrl_marl_attack.envs.torchrl_env import check_device
@@ -134,7 +134,7 @@ def train_team(cfg: DictConfig) -> dict:
         qnet.load_state_dict(init.qnet.state_dict())
         mixer.load_state_dict(init.mixer.state_dict())
         print(f"initialised from {cfg.init_from}")
-    loss = RecurrentQMixerLoss(qnet, mixer, double_q=cfg.loss.double_q)
+    loss = team_loss_class(cfg.loss.get("name"), cfg.loss.get("_target_"))(qnet, mixer, double_q=cfg.loss.double_q)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
     target_updater = HardUpdate(loss, value_network_update_interval=cfg.target_update_interval)
     stability = make_stability_loss(cfg.get("stability"), qnet, base, seed=cfg.seed)  # victim-level robustness

@@ -54,7 +54,7 @@ buffer:
   warmup: 5000
 loss:
   name: owr                    # a loss of torchrl_marl_attack.objectives.ADVERSARY_LOSSES (register_adversary_loss),
-                               # or _target_: package.module.Class (a LossModule taking OWRLoss's arguments)
+                               # or +loss._target_=package.module.Class (a LossModule taking OWRLoss's arguments)
   gamma: 0.99
   double_q: true
 exploration:

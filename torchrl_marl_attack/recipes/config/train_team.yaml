@@ -15,6 +15,8 @@ mixer:
   embed_dim: 32
 
 loss:
+  name: recurrent_qmix      # a loss of torchrl_marl_attack.objectives.TEAM_LOSSES (register_team_loss), or
+                            # +loss._target_=package.module.Class (a LossModule taking RecurrentQMixerLoss's arguments)
   gamma: 0.99
   double_q: true
 
