@@ -44,4 +44,5 @@ nav:
       - Speed: results/speed.md
   - Architecture: architecture.md
   - API reference: reference/api.md
+  - Shipped checkpoints: reference/checkpoints.md
   - Known gaps: known-gaps.md

@@ -45,3 +45,9 @@ def test_no_work_diary_or_tracker_numbers_in_the_readme_and_docs():
     pages = [DOCS.parent / "README.md", *sorted(DOCS.rglob("*.md"))]
     found = [(p.name, m.group(0)) for p in pages for m in re.finditer(r"(?i)\b(session|issue)[ -]\d+", p.read_text())]
     assert not found, found[:10]
+
+
+def test_the_checkpoints_page_is_the_manifest():
+    from torchrl_marl_attack.pretrained import manifest_markdown
+
+    assert (DOCS / "reference" / "checkpoints.md").read_text() == manifest_markdown()

@@ -29,12 +29,53 @@ from torchrl_marl_attack.utils import atomic_write
 __all__ = ["Team", "save_team", "load_team", "env_for_team", "load_pretrained", "PRETRAINED", "CheckpointMismatchError", "Adversary", "JointAdversaryNetwork",
            "make_adversary_network", "save_adversary", "load_adversary", "load_pretrained_adversary", "resolve_team_path", "trained_enemy_ai",
            "resolve_adversary_path", "pretrained_adversary_path", "shipped_adversary_name", "PRETRAINED_ADVERSARIES", "read_metadata",
-           "read_adversary_metadata", "read_checkpoint_metadata", "read_safetensors_metadata", "PRETRAINED_DETECTORS", "resolve_detector_path"]
+           "read_adversary_metadata", "read_checkpoint_metadata", "read_safetensors_metadata", "PRETRAINED_DETECTORS", "resolve_detector_path",
+           "read_manifest", "manifest_markdown"]
 
 FORMAT = "torchrl_marl_attack.team/1"
-PRETRAINED = {"qmix_2s3z": "qmix_2s3z.safetensors",  # the shipped teams
-              "qmix_2s3z_surrogate": "qmix_2s3z_surrogate.safetensors",  # a replica for transfer attacks (seed 2)
-              "qmix_2s3z_robust": "qmix_2s3z_robust.safetensors"}  # adversarially trained (ATLA, defences)
+
+
+def read_manifest() -> list[dict]:
+    """The shipped checkpoints (``checkpoints/manifest.json``): each one's ``name`` (what it is: map, victim(s),
+    what it was trained against), older ``aliases``, ``file``, ``kind`` (team | adversary | detector) and a
+    ``description``; the loaders and the docs read it.
+
+        >>> next(e for e in read_manifest() if e["name"] == "owr_2s3z_victim3")["aliases"]
+        ['owr_2s3z_v3']
+    """
+    with (resources.files("torchrl_marl_attack") / "checkpoints" / "manifest.json").open() as f:
+        data = json.load(f)
+    if data.get("format") != "torchrl_marl_attack.manifest/1":
+        raise ValueError(f"checkpoints/manifest.json: unsupported format {data.get('format')!r}")
+    return data["checkpoints"]
+
+
+def manifest_markdown() -> str:
+    """The docs page of the shipped checkpoints, from the manifest (``docs/reference/checkpoints.md``; a test keeps
+    the two equal)."""
+    lines = ["# Shipped checkpoints", "",
+             "Generated from `torchrl_marl_attack/checkpoints/manifest.json` by "
+             "`python -c \"from torchrl_marl_attack.pretrained import manifest_markdown; print(manifest_markdown())\"`. "
+             "Load one as `pretrained:NAME` (an older alias works too).", "",
+             "| name | kind | map | victim(s) | trained against | what it is | older alias |", "|---|---|---|---|---|---|---|"]
+    for e in read_manifest():
+        victims = ", ".join(map(str, e.get("victims") or [])) or "-"
+        against = e.get("against") or "-"
+        if e.get("defence"):
+            against += " behind detector_2s3z + quarantine"
+        lines.append(f"| `{e['name']}` | {e['kind']} | {e['map']} | {victims} | {against} | {e['description']} | "
+                     f"{', '.join(f'`{a}`' for a in e['aliases']) or '-'} |")
+    return "\n".join(lines) + "\n"
+
+
+def _shipped_names(kind: str) -> dict:
+    """name or alias -> file of the shipped checkpoints of ``kind``."""
+    return {n: e["file"] for e in read_manifest() if e["kind"] == kind for n in [e["name"], *e["aliases"]]}
+
+
+#: Shipped teams by name (and older alias): ``qmix_2s3z`` (the paper's victim team), ``qmix_2s3z_surrogate`` (a
+#: replica for transfer attacks), ``qmix_2s3z_atla`` (adversarially trained; alias ``qmix_2s3z_robust``).
+PRETRAINED = _shipped_names("team")
 
 
 class CheckpointMismatchError(ValueError):
@@ -368,22 +409,12 @@ def load_pretrained(name: str = "qmix_2s3z", env=None, device="cpu") -> Team:
 
 # ---------------------------------------------------------------- adversaries
 ADVERSARY_FORMAT = "torchrl_marl_attack.adversary/1"
-#: Shipped adversaries of the shipped 2s3z team: for victim agent 0, ``ow`` / ``owr`` read the
-#: victim's observation and the global state, ``ow_obs`` / ``owr_obs`` the victim's observation
-#: only, as the paper's; ``owr_2s3z_v1`` (the second Stalker) and ``owr_2s3z_v2`` to ``_v4`` (the
-#: Zealots) are OWR for another victim (``<prefix>_<map>_v<victim>``, see :func:`shipped_adversary_name`).
-PRETRAINED_ADVERSARIES = {name: f"{name}.safetensors"
-                          for name in ("ow_2s3z", "owr_2s3z", "ow_obs_2s3z", "owr_obs_2s3z", "owr_2s3z_v1",
-                                       "owr_2s3z_v2", "owr_2s3z_v3", "owr_2s3z_v4",
-                                       "owr_2s3z_robust",  # OWR for victim 0, trained against qmix_2s3z_robust
-                                       # OWR for victims 0-4, trained against qmix_2s3z behind detector_2s3z
-                                       # + quarantine
-                                       "owr_2s3z_quarantine", "owr_2s3z_quarantine_v1", "owr_2s3z_quarantine_v2",
-                                       "owr_2s3z_quarantine_v3", "owr_2s3z_quarantine_v4",
-                                       # OW for victim 0 trained under a 25% step budget (timing="learned")
-                                       "ow_2s3z_budget25",
-                                       # OWR for both Stalkers at once: one network, a head per victim [0, 1]
-                                       "owr_2s3z_joint")}
+#: Shipped adversaries by name (and older alias), from the manifest (:func:`read_manifest`): ``<family>_<map>_victim<k>``
+#: for OW / OWR (``ow``, ``owr``: reading the victim's observation and the global state; ``ow_obs``, ``owr_obs``: the
+#: observation only, as the paper's) trained against the shipped team, with ``_vs_quarantine`` (against the team behind
+#: its detector and quarantine), ``_vs_atla`` (against the ATLA team), ``_budget25`` (under a 25% step budget) and
+#: ``owr_2s3z_victims01_joint`` (one network, a head per Stalker).
+PRETRAINED_ADVERSARIES = _shipped_names("adversary")
 
 
 @dataclass
@@ -523,15 +554,20 @@ def load_adversary(path, env=None, device="cpu") -> Adversary:
 
 
 def shipped_adversary_name(prefix: str, map_name: str, victim: int = 0) -> str | None:
-    """The shipped adversary ``<prefix>_<map>`` (victim 0) or ``<prefix>_<map>_v<victim>``, None if not shipped.
+    """The shipped ``prefix`` adversary (``ow``, ``owr``, ``ow_obs``, ``owr_obs``) of ``victim`` on ``map_name``,
+    trained against the shipped team at every step with no defence; None if not shipped.
 
     >>> shipped_adversary_name("owr", "2s3z"), shipped_adversary_name("owr", "2s3z", victim=2)
-    ('owr_2s3z', 'owr_2s3z_v2')
+    ('owr_2s3z_victim0', 'owr_2s3z_victim2')
     >>> shipped_adversary_name("ow", "2s3z", victim=4) is None
     True
     """
-    name = f"{prefix}_{map_name}" + ("" if int(victim) == 0 else f"_v{int(victim)}")
-    return name if name in PRETRAINED_ADVERSARIES else None
+    for e in read_manifest():  # the plain one: trained against the shipped team, undefended, every step, one victim
+        if (e["kind"] == "adversary" and e.get("family") == prefix and e["map"] == map_name
+                and e["victims"] == [int(victim)] and e.get("against") == f"qmix_{map_name}" and not e.get("defence")
+                and "_budget" not in e["name"]):
+            return e["name"]
+    return None
 
 
 def pretrained_adversary_path(name: str) -> str:
@@ -545,7 +581,7 @@ def resolve_adversary_path(spec: str) -> str:
 
 
 #: Shipped detectors (:mod:`torchrl_marl_attack.defences.detector`): ``detector_2s3z`` watches ``qmix_2s3z``.
-PRETRAINED_DETECTORS = {"detector_2s3z": "detector_2s3z.safetensors"}
+PRETRAINED_DETECTORS = _shipped_names("detector")
 
 
 def resolve_detector_path(spec: str) -> str:
