@@ -1,0 +1,60 @@
+"""A team axis: one grid for several teams, statistics across them."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tiny_checkpoints import tiny_checkpoints
+from torchrl_marl_attack.experiments import Grid, across_teams, run_team_grid
+from torchrl_marl_attack.experiments.teams import bootstrap_ci, iqm
+
+GRID = {"sections": {"direct": {"episodes": 4, "axes": {"policy": {"none": {"threat": "none"},
+                                                                  "lw": {"threat": "direct", "target": "lw"}}}}}}
+
+
+def test_iqm_and_the_bootstrap_interval_by_hand():
+    x = np.array([0.9, 0.1, 0.5, 0.7, 0.3, 0.2, 0.8, 0.4])  # sorted: .1 .2 .3 .4 .5 .7 .8 .9; middle half .3 .4 .5 .7
+    assert iqm(x) == pytest.approx((0.3 + 0.4 + 0.5 + 0.7) / 4)
+    lo, hi = bootstrap_ci(x, np.mean, reps=4000, seed=1)
+    se = x.std(ddof=0) / math.sqrt(len(x))
+    assert lo < x.mean() < hi and hi - lo == pytest.approx(2 * 1.96 * se, rel=0.15)  # the normal interval's width
+    assert bootstrap_ci(x, np.mean, reps=4000, seed=1) == [lo, hi]  # seeded: the same interval
+
+
+def test_a_grid_runs_for_every_team_and_is_summarised_across_them(tmp_path):
+    teams = []
+    for i in range(3):
+        folder = tmp_path / f"t{i}"
+        folder.mkdir()
+        team, _ = tiny_checkpoints(folder)
+        teams.append(str(team))
+    grid = Grid.from_dict(GRID, n_agents=3)
+    results = run_team_grid(grid, teams, tmp_path / "out", labels=["a", "b", "c"], progress=False)
+    assert list(results.teams) == ["a", "b", "c"]
+    assert (tmp_path / "out" / "teams" / "b" / "cells" / "direct" / "policy=lw" / "v0-s0" / "results.json").exists()
+    rows = across_teams(results, "mean_return")
+    clean = next(r for r in rows if r["path"] == "direct/policy=none/v0-s0")
+    values = list(clean["teams"].values())
+    assert clean["n_teams"] == 3 and clean["median"] == pytest.approx(float(np.median(values)))
+    assert clean["median_ci95"][0] <= clean["median"] <= clean["median_ci95"][1]
+    again = run_team_grid(grid, teams, tmp_path / "out", labels=["a", "b", "c"], progress=False)
+    assert all(r.cells_run == 0 for r in again.teams.values())  # resumed per cell
+
+
+def test_bad_team_lists_are_refused_before_any_battle(tmp_path):
+    team, _ = tiny_checkpoints(tmp_path)
+    other = tmp_path / "8m"
+    other.mkdir()
+    team_8m, _ = tiny_checkpoints(other, map_name="8m")
+    grid = Grid.from_dict(GRID, n_agents=3)
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match="at least one team"):
+        run_team_grid(grid, [], out)
+    with pytest.raises(ValueError, match=r"listed twice"):
+        run_team_grid(grid, [str(team), str(team)], out, labels=["x", "y"])
+    with pytest.raises(ValueError, match=r"different maps or tasks \['3m', '8m'\]"):
+        run_team_grid(grid, [str(team), str(team_8m)], out)
+    assert not out.exists()

@@ -1,0 +1,146 @@
+"""A team axis for the grid, and statistics across teams.
+
+:func:`run_team_grid` runs one :class:`~torchrl_marl_attack.experiments.Grid` for several teams (several training
+seeds of one recipe, say), each team with its own adversaries, each in its own folder
+(``<output_dir>/teams/<label>/cells/...``), resumable per cell as :func:`~torchrl_marl_attack.experiments.run_grid`
+is. Every team is checked (its task, the grid's cells against it) before the first battle of any.
+
+:func:`across_teams` summarises one metric of every cell over the teams, as deep-RL evaluation practice asks of
+several independently trained agents (Agarwal et al. 2021, *Deep RL at the edge of the statistical precipice*): the
+per-team values, their median and interquartile mean (IQM), each with a 95% bootstrap interval over teams (the
+percentile bootstrap of rliable's ``get_interval_estimates`` for one task, where its stratified bootstrap resamples
+the runs of each task: here the teams of the one task). Why our own: rliable pulls in arch and scipy for three lines
+of numpy; :func:`iqm` and :func:`bootstrap_ci` are those lines, checked in the tests against a hand computation.
+
+    >>> import numpy as np
+    >>> round(iqm(np.array([0.0, 1.0, 2.0, 3.0, 100.0])), 3)   # the middle half: 1, 2, 3
+    2.0
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["TeamGridResults", "run_team_grid", "across_teams", "iqm", "bootstrap_ci", "check_teams"]
+
+
+def iqm(values) -> float:
+    """The interquartile mean: the mean of the middle 50% (scipy's ``trim_mean(values, 0.25)``, as rliable's IQM)."""
+    x = np.sort(np.asarray(values, dtype=np.float64).ravel())
+    n = len(x)
+    if n == 0:
+        raise ValueError("iqm needs at least one value")
+    cut = int(math.floor(0.25 * n))
+    return float(x[cut:n - cut].mean())
+
+
+def bootstrap_ci(values, statistic, reps: int = 2000, seed: int = 0, level: float = 0.95) -> list[float]:
+    """The percentile bootstrap interval of ``statistic`` over ``values`` (resampled with replacement, ``reps``
+    times, from a seeded generator): the same interval for the same inputs."""
+    x = np.asarray(values, dtype=np.float64).ravel()
+    if len(x) == 0:
+        raise ValueError("bootstrap_ci needs at least one value")
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, len(x), size=(reps, len(x)))
+    stats = np.array([statistic(x[d]) for d in draws])
+    lo, hi = np.quantile(stats, [(1 - level) / 2, 1 - (1 - level) / 2])
+    return [float(lo), float(hi)]
+
+
+def _label(team, i: int) -> str:
+    if isinstance(team, str):
+        return Path(team).stem if not team.startswith("pretrained:") else team.split(":", 1)[1]
+    if isinstance(team, dict):
+        return str(team.get("label") or f"team{i}")
+    return str(getattr(team, "label", f"team{i}"))
+
+
+def check_teams(teams, labels=None) -> list[str]:
+    """The teams' labels, or a ValueError for an empty list, a team given twice, labels that collide, or teams of
+    different maps or tasks; nothing is built or played."""
+    from torchrl_marl_attack.teams.resolve import team_source
+
+    teams = list(teams or [])
+    if not teams:
+        raise ValueError("teams must list at least one team (a checkpoint, a team card, ...)")
+    labels = list(labels) if labels is not None else [_label(t, i) for i, t in enumerate(teams)]
+    if len(labels) != len(teams):
+        raise ValueError(f"{len(labels)} labels for {len(teams)} teams")
+    sources = [team_source(t) for t in teams]
+    keys = [s.path or repr(s.data) if s.form != "object" else id(s.obj) for s in sources]
+    twice = sorted({labels[i] for i, k in enumerate(keys) if keys.index(k) != i})
+    if twice:
+        raise ValueError(f"team(s) {twice} are listed twice; give each team once")
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"team labels {labels} are not distinct; name each team (labels=[...])")
+    tasks = {s.metadata["map"] for s in sources}
+    if len(tasks) > 1:
+        raise ValueError(f"the teams play different maps or tasks {sorted(tasks)}; one grid compares teams of one task")
+    return labels
+
+
+@dataclass
+class TeamGridResults:
+    """Each team's :class:`~torchrl_marl_attack.experiments.GridResults`, by label, in the order given."""
+
+    grid: object
+    teams: dict = field(default_factory=dict)
+
+    def per_team(self, section: str, metric: str, **labels) -> dict[str, float | None]:
+        """``metric`` of the one matching cell for each team (None where it was not run)."""
+        out = {}
+        for label, results in self.teams.items():
+            summary = results.get(section, **labels)
+            out[label] = None if summary is None else summary.get(metric)
+        return out
+
+
+def run_team_grid(grid, teams, output_dir, *, labels=None, adversaries: dict | None = None, **run) -> TeamGridResults:
+    """Runs ``grid`` for every team of ``teams`` (checkpoints, team cards, ...), each in
+    ``<output_dir>/teams/<label>/``; ``adversaries``: label -> that team's adversary overrides (as
+    :func:`~torchrl_marl_attack.experiments.run_grid` takes them); ``run``: run_grid's other options.
+    The teams (their tasks, labels, adversaries) are checked before the first battle of any, each team's cells
+    before its own first battle; a finished cell of a team is reused."""
+    from torchrl_marl_attack.experiments.run import run_grid
+
+    labels = check_teams(teams, labels)
+    unknown = sorted(set(adversaries or {}) - set(labels))
+    if unknown:
+        raise ValueError(f"adversaries name team(s) {unknown} that are not in the teams {labels}")
+    out = Path(output_dir)
+    run.setdefault("progress", True)
+    from torchrl_marl_attack.experiments.run import missing_adversaries
+
+    for team, label in zip(teams, labels):
+        missing_adversaries(grid, team, (adversaries or {}).get(label))
+    results = TeamGridResults(grid)
+    for team, label in zip(teams, labels):
+        if run["progress"]:
+            print(f"team {label}:", flush=True)
+        results.teams[label] = run_grid(grid, team, out / "teams" / label, adversaries=(adversaries or {}).get(label),
+                                        **run)
+    return results
+
+
+def across_teams(results: TeamGridResults, metric: str = "win_rate", reps: int = 2000, seed: int = 0) -> list[dict]:
+    """Per cell of the grid: ``metric`` of every team, its median and IQM over the teams with 95% bootstrap
+    intervals, and the number of teams with the cell; cells that no team ran are left out."""
+    rows = []
+    for cell in results.grid.cells:
+        values = {}
+        for label, r in results.teams.items():
+            summary = r.summaries.get(cell.key)
+            if summary is not None and summary.get(metric) is not None:
+                values[label] = float(summary[metric])
+        if not values:
+            continue
+        x = np.array(list(values.values()))
+        rows.append({"key": cell.key.to_dict(), "path": cell.key.path, "metric": metric, "teams": values,
+                     "n_teams": len(values), "median": float(np.median(x)),
+                     "median_ci95": bootstrap_ci(x, np.median, reps, seed), "iqm": iqm(x),
+                     "iqm_ci95": bootstrap_ci(x, iqm, reps, seed)})
+    return rows
