@@ -58,3 +58,29 @@ def test_bad_team_lists_are_refused_before_any_battle(tmp_path):
     with pytest.raises(ValueError, match=r"different maps or tasks \['3m', '8m'\]"):
         run_team_grid(grid, [str(team), str(team_8m)], out)
     assert not out.exists()
+
+
+def test_every_cell_writes_the_per_battle_records_its_summary_is_computed_from(tmp_path):
+    import json
+
+    from torchrl_marl_attack.evaluation.evaluate import EvaluationResult
+    from torchrl_marl_attack.experiments import run_grid
+    from torchrl_marl_attack.experiments.run import check_battle_records, read_battle_records
+
+    team, _ = tiny_checkpoints(tmp_path)
+    grid = Grid.from_dict({"sections": {"djsma": {"episodes": 5, "spec": {"threat": "perturb", "crafter": "djsma",
+                                                                           "crafter_options": {"thetas": [0.3, 0.9],
+                                                                                               "max_iter": 4},
+                                                                           "target": "lw"}}}}, n_agents=3)
+    run_grid(grid, str(team), tmp_path / "out", progress=False)
+    folder = tmp_path / "out" / "cells" / "djsma" / "v0-s0"
+    records = read_battle_records(folder / "battles.npz")
+    summary = json.loads((folder / "results.json").read_text())
+    assert records["return"].shape == (5,) and records["won"].dtype == bool
+    assert int(records["attacked_steps"].sum()) == summary["attacked_steps"] == len(records["step/l1"])
+    again = json.loads(json.dumps(EvaluationResult.from_battle_records(records).summary()))
+    assert {k: summary[k] for k in again} == again  # every summary number, exactly, from the records
+    check_battle_records(records, summary)
+    records["return"][0] += 1.0  # a records file that does not match its summary
+    with pytest.raises(ValueError, match=r"do not give its summary \(mean_return, mean_return_ci95 differ\)"):
+        check_battle_records(records, summary)

@@ -60,10 +60,57 @@ class EvaluationResult:
     survived: torch.Tensor | None = None
     scheduled: torch.Tensor | None = None
     records: dict = field(default_factory=dict)
+    attack_battle: torch.Tensor | None = None  # the battle of each entry of ``attack`` [S]
 
     @property
     def episodes(self) -> int:
         return int(self.returns.numel())
+
+    def battle_records(self) -> dict:
+        """The per-battle outcomes as columns (numpy arrays, plain data for a columnar file), from which
+        :meth:`from_battle_records` rebuilds this result and so :meth:`summary` exactly.
+
+        Per battle [N]: ``return``, ``length``, ``won`` and ``truncated`` (where the task has them),
+        ``scheduled``, ``survived`` [N, n_agents]; and the victim's attacked steps summed per battle:
+        ``attacked_steps``, ``successes``, ``misclassified``, ``crafted``, ``l0_sum``, ``l1_sum``, ``linf_sum``,
+        ``queries_sum``. Per attacked step [S] (``step/<name>``): the battle index and every measure
+        (``success``, ``l0``, ``l1``, ...), the entries the summary's rates and means are over.
+        """
+        import numpy as np
+
+        out = {"return": self.returns.numpy(), "length": self.lengths.numpy()}
+        for name, value in (("won", self.won), ("truncated", self.truncated), ("scheduled", self.scheduled),
+                            ("survived", self.survived)):
+            if value is not None:
+                out[name] = value.numpy()
+        if self.attack:
+            battle = self.attack_battle if self.attack_battle is not None else torch.zeros(0, dtype=torch.long)
+            out["step/battle"] = battle.numpy()
+            for k, v in self.attack.items():
+                out[f"step/{k}"] = v.numpy()
+            n = self.episodes
+
+            def per_battle(values):
+                return torch.zeros(n, dtype=torch.float64).index_add_(0, battle, values.double()).numpy()
+
+            out["attacked_steps"] = per_battle(torch.ones(len(battle)))
+            for name, key in (("successes", "success"), ("misclassified", "misclassified"), ("crafted", "crafted"),
+                              ("l0_sum", "l0"), ("l1_sum", "l1"), ("linf_sum", "linf"), ("queries_sum", "queries")):
+                if key in self.attack:
+                    out[name] = per_battle(self.attack[key])
+        return out
+
+    @classmethod
+    def from_battle_records(cls, records: dict) -> "EvaluationResult":
+        """The result whose :meth:`battle_records` are ``records`` (the inverse: the same summary, exactly)."""
+        def tensor(name):
+            return None if name not in records else torch.as_tensor(records[name])
+
+        attack = {k.split("/", 1)[1]: torch.as_tensor(v) for k, v in records.items()
+                  if k.startswith("step/") and k != "step/battle"}
+        return cls(returns=tensor("return"), won=tensor("won"), lengths=tensor("length"), truncated=tensor("truncated"),
+                   attack=attack, survived=tensor("survived"), scheduled=tensor("scheduled"),
+                   attack_battle=tensor("step/battle"))
 
     def summary(self) -> dict:
         """Means with 95% confidence intervals, as plain Python numbers (JSON-ready).
@@ -195,13 +242,15 @@ def evaluate(
         longest = max(p.shape[1] for p in parts)
         records[key] = torch.cat([torch.nn.functional.pad(p, (0, 0) * (p.ndim - 2) + (0, longest - p.shape[1]))
                                   for p in parts])[:episodes]
-    attack = {}
+    attack, attack_battle = {}, None
     if chunks[0]["attack"]:
         keep = [c["attack"]["battle"] + i * n_envs < episodes for i, c in enumerate(chunks)]
         attack = {k: torch.cat([c["attack"][k][m] for c, m in zip(chunks, keep)])
                   for k in chunks[0]["attack"] if k != "battle"}
+        attack_battle = torch.cat([c["attack"]["battle"][m] + i * n_envs for i, (c, m) in enumerate(zip(chunks, keep))])
     return EvaluationResult(returns=cat["returns"], won=cat.get("won"), lengths=cat["lengths"], truncated=cat.get("truncated"),
-                            attack=attack, survived=cat.get("survived"), scheduled=cat.get("scheduled"), records=records)
+                            attack=attack, survived=cat.get("survived"), scheduled=cat.get("scheduled"), records=records,
+                            attack_battle=attack_battle)
 
 
 def _play_round(env: EnvBase, policy, record=()) -> dict[str, torch.Tensor]:

@@ -27,6 +27,7 @@ from torchrl_marl_attack.defences.defence import Defence, flag_summary
 from torchrl_marl_attack.defences.detector import FLAG_KEY
 from torchrl_marl_attack.envs.maps import get_map
 from torchrl_marl_attack.evaluation import evaluate
+from torchrl_marl_attack.evaluation.evaluate import EvaluationResult
 from torchrl_marl_attack.pretrained import env_for_team, trained_enemy_ai
 from torchrl_marl_attack.teams.resolve import team_source
 from torchrl_marl_attack.seeding import check_stream, seed_record
@@ -47,7 +48,7 @@ def positive_int(value, name: str) -> int:
 def evaluate_attack(spec: AttackSpec, team, *, task=None, episodes: int = 1000, parallel: int | None = None,
                     seed: int = 0, stream: str | None = "report", device="cpu", threads: int | None = None,
                     map_name: str | None = None, enemy_ai: str | None = None, defence=None,
-                    progress: bool = False) -> dict:
+                    progress: bool = False, return_records: bool = False):
     """Plays ``spec`` with ``team`` over ``episodes`` battles; returns the summary.
 
     Every setting is checked before a network is loaded or a battle played; a team given as a module
@@ -73,7 +74,10 @@ def evaluate_attack(spec: AttackSpec, team, *, task=None, episodes: int = 1000, 
             ``victim_flagged_rate`` (battles with an agent, the victim, flagged at some step).
 
     The summary has ``win_rate`` only where the task has a win (the battle), survival only where
-    the no-op rule holds; ``task`` records which (``has_win``, ``noop_means_dead``).
+    the no-op rule holds; ``task`` records which (``has_win``, ``noop_means_dead``). It is computed from the
+    per-battle records (:meth:`~torchrl_marl_attack.evaluation.EvaluationResult.battle_records`, with a defence
+    also ``flagged`` [N, n_agents]); ``return_records=True`` returns ``(summary, records)``, the records as the
+    grid writes them (``battles.npz`` beside each cell's ``results.json``).
     """
     if not isinstance(spec, AttackSpec):
         spec = AttackSpec.from_dict(spec)
@@ -110,12 +114,15 @@ def evaluate_attack(spec: AttackSpec, team, *, task=None, episodes: int = 1000, 
     start = time.perf_counter()
     result = evaluate(loaded.wrap_env(env), policy, episodes=episodes, progress=progress,
                       record=[FLAG_KEY] if defence is not None else ())
-    summary = result.summary()
+    records = result.battle_records()
     if defence is not None:
-        summary.update(defence=defence.to_dict(), **flag_summary(result.records[FLAG_KEY],
+        records["flagged"] = result.records[FLAG_KEY].any(1).numpy()  # [N, n_agents]: flagged at some step
+    summary = EvaluationResult.from_battle_records(records).summary()  # the summary is the records'
+    if defence is not None:
+        summary.update(defence=defence.to_dict(), **flag_summary(torch.as_tensor(records["flagged"])[:, None],
                                                                  None if spec.threat == "none" else victim))
     if result.attack:  # the distribution of the perturbation per attacked step, for figures
-        l1 = result.attack["l1"].double()
+        l1 = torch.as_tensor(records["step/l1"]).double()
         edges = torch.arange(0, L1_HIST_MAX + L1_HIST_BIN / 2, L1_HIST_BIN, dtype=torch.float64)
         counts = torch.histc(l1[l1 < L1_HIST_MAX], bins=len(edges) - 1, min=0, max=L1_HIST_MAX)
         summary["l1_histogram"] = {"edges": edges.tolist(), "counts": counts.long().tolist(),
@@ -129,4 +136,4 @@ def evaluate_attack(spec: AttackSpec, team, *, task=None, episodes: int = 1000, 
                    **({"timing": spec.timing, "timing_options": dict(spec.timing_options)}
                       if spec.timing != "every" else {}),
                    wall_s=time.perf_counter() - start)
-    return summary
+    return (summary, records) if return_records else summary

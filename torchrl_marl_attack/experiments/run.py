@@ -44,9 +44,9 @@ from torchrl_marl_attack.pretrained import (
 )
 from torchrl_marl_attack.teams.resolve import TeamSource, team_source
 from torchrl_marl_attack.seeding import check_stream
-from torchrl_marl_attack.utils import atomic_json
+from torchrl_marl_attack.utils import atomic_json, atomic_write
 
-__all__ = ["GridResults", "MissingCellError", "run_grid", "default_workers", "missing_adversaries", "LAUNCHERS", "REPORT_FIELDS", "ATTACK_REPORT_FIELDS"]
+__all__ = ["GridResults", "MissingCellError", "run_grid", "read_battle_records", "write_battle_records", "check_battle_records", "BATTLES_FILE", "default_workers", "missing_adversaries", "LAUNCHERS", "REPORT_FIELDS", "ATTACK_REPORT_FIELDS"]
 
 LAUNCHERS = ("local", "ray")
 #: summary fields a reused cell must have; a cell finished by an older version without them runs again
@@ -141,17 +141,54 @@ def _finished(folder: Path, sig: dict) -> dict | None:
     return None
 
 
+#: a cell's per-battle records (:meth:`~torchrl_marl_attack.evaluation.EvaluationResult.battle_records`), beside
+#: its ``results.json``: numpy's ``.npz`` (columns by name; no pickle: ``np.load(..., allow_pickle=False)``)
+BATTLES_FILE = "battles.npz"
+
+
+def write_battle_records(records: dict, path) -> None:
+    """``records`` (name -> numpy array) as an ``.npz``, atomically."""
+    import numpy as np
+
+    def write(tmp):
+        with open(tmp, "wb") as f:  # a file object: numpy adds no suffix
+            np.savez(f, **records)
+
+    atomic_write(path, write)
+
+
+def read_battle_records(path) -> dict:
+    """A cell's ``battles.npz`` as name -> numpy array (never unpickling: ``allow_pickle=False``)."""
+    import numpy as np
+
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def check_battle_records(records: dict, summary: dict, where="cell") -> None:
+    """Raises a ValueError naming the fields where ``summary`` is not what ``records`` give (a records file that
+    does not belong to its summary, or was changed); the summary's other fields (settings, histogram) are not read."""
+    from torchrl_marl_attack.evaluation.evaluate import EvaluationResult
+
+    again = json.loads(json.dumps(EvaluationResult.from_battle_records(records).summary()))
+    differ = sorted(k for k in again if summary.get(k) != again[k])
+    if differ:
+        raise ValueError(f"{where}: its battle records do not give its summary ({', '.join(differ[:6])} differ); "
+                         f"run the cell again (delete its folder) rather than mix two runs")
+
+
 def run_cell_task(task: dict) -> dict:
     """One cell (a plain-data task, so that a Ray worker can run it): evaluate, then write every folder of it.
 
     ``task``: ``spec`` (dict), ``team``, ``episodes``, ``seed``, ``stream``, ``device``, ``threads``,
     ``signature`` and ``folders`` (the cells with this signature). Returns the summary.
     """
-    summary = evaluate_attack(AttackSpec.from_dict(task["spec"]), task["team"], episodes=task["episodes"],
-                              seed=task["seed"], stream=task["stream"], device=task["device"],
-                              threads=task["threads"], defence=task.get("defence"))
+    summary, records = evaluate_attack(AttackSpec.from_dict(task["spec"]), task["team"], episodes=task["episodes"],
+                                       seed=task["seed"], stream=task["stream"], device=task["device"],
+                                       threads=task["threads"], defence=task.get("defence"), return_records=True)
     summary = json.loads(json.dumps(summary))  # as a reused cell reads it back: one form, fresh or not
     for folder in task["folders"]:
+        write_battle_records(records, Path(folder) / BATTLES_FILE)  # the summary's records, before it
         atomic_json(summary, Path(folder) / "results.json")
         atomic_json(task["signature"], Path(folder) / "cell.json")  # after results.json: a kill in between reruns it
     return summary
