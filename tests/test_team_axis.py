@@ -84,3 +84,28 @@ def test_every_cell_writes_the_per_battle_records_its_summary_is_computed_from(t
     records["return"][0] += 1.0  # a records file that does not match its summary
     with pytest.raises(ValueError, match=r"do not give its summary \(mean_return, mean_return_ci95 differ\)"):
         check_battle_records(records, summary)
+
+
+def test_the_marl_eval_export_has_its_documented_schema(tmp_path):
+    import json
+
+    from torchrl_marl_attack.experiments.teams import marl_eval_json
+
+    teams = []
+    for i in range(2):
+        folder = tmp_path / f"t{i}"
+        folder.mkdir()
+        teams.append(str(tiny_checkpoints(folder)[0]))
+    grid = Grid.from_dict(GRID, n_agents=3)
+    results = run_team_grid(grid, teams, tmp_path / "out", labels=["a", "b"], progress=False)
+    data = json.loads(json.dumps(marl_eval_json(results, tmp_path / "out", algorithm="qmix")))
+    # marl-eval's README: env -> task -> algorithm -> run -> {step_k: {step_count, metric: [episodes]}, absolute_metrics}
+    (env, tasks), = data.items()
+    assert env == "3m" and set(tasks) == {"direct/policy=none/v0-s0", "direct/policy=lw/v0-s0"}
+    runs = tasks["direct/policy=lw/v0-s0"]["qmix"]
+    assert set(runs) == {"a", "b"}
+    for run in runs.values():
+        assert isinstance(run["step_1"]["step_count"], int)
+        assert len(run["absolute_metrics"]["return"]) == 4 and set(run["absolute_metrics"]["win_rate"]) <= {0.0, 1.0}
+        assert sum(run["absolute_metrics"]["win_rate"]) / 4 == results.teams["a" if run is runs["a"] else "b"].get(
+            "direct", policy="lw")["win_rate"]

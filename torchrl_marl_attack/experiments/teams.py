@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TeamGridResults", "run_team_grid", "across_teams", "iqm", "bootstrap_ci", "check_teams"]
+__all__ = ["TeamGridResults", "run_team_grid", "across_teams", "iqm", "bootstrap_ci", "check_teams", "marl_eval_json"]
 
 
 def iqm(values) -> float:
@@ -144,3 +144,27 @@ def across_teams(results: TeamGridResults, metric: str = "win_rate", reps: int =
                      "median_ci95": bootstrap_ci(x, np.median, reps, seed), "iqm": iqm(x),
                      "iqm_ci95": bootstrap_ci(x, iqm, reps, seed)})
     return rows
+
+
+def marl_eval_json(results: TeamGridResults, output_dir, algorithm: str = "team") -> dict:
+    """The per-battle records of every team's cells in marl-eval's raw-data layout (``environment -> task ->
+    algorithm -> run -> {"step_1": {...}, "absolute_metrics": {...}}``, each metric a list over episodes), for
+    marl-eval's and rliable's tools: the environment is the grid's task, each *task* a cell (its path), each *run*
+    a team; the metrics ``return`` and, where the task has a win, ``win_rate`` (1 or 0 per battle), from each cell's
+    ``battles.npz`` under ``output_dir`` (as :func:`run_team_grid` wrote them)."""
+    from torchrl_marl_attack.experiments.run import BATTLES_FILE, read_battle_records
+
+    out: dict = {}
+    for label, r in results.teams.items():
+        env = r.team_source.metadata["map"] if r.team_source is not None else "task"
+        for cell in results.grid.cells:
+            path = Path(output_dir) / "teams" / label / "cells" / cell.key.path / BATTLES_FILE
+            if cell.key not in r.summaries or not path.exists():
+                continue
+            rec = read_battle_records(path)
+            metrics = {"return": [float(v) for v in rec["return"]]}
+            if "won" in rec:
+                metrics["win_rate"] = [float(v) for v in rec["won"]]
+            run = {"step_1": {"step_count": 0, **metrics}, "absolute_metrics": metrics}
+            out.setdefault(env, {}).setdefault(cell.key.path, {}).setdefault(algorithm, {})[label] = run
+    return out
