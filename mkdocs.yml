@@ -37,6 +37,8 @@ nav:
       - Threat models: guide/threat-models.md
       - Defences: guide/defences.md
       - The grid and its report: guide/grid.md
+      - Across teams: guide/across-teams.md
+      - Extending (registries): guide/extending.md
       - Honest protocol (seed streams, selection): guide/protocol.md
       - The combat scenario and the team: guide/battle.md
   - Results:
