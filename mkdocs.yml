@@ -42,6 +42,7 @@ nav:
       - Honest protocol (seed streams, selection): guide/protocol.md
       - The combat scenario and the team: guide/battle.md
   - Results:
+      - Leaderboard: results/leaderboard.md
       - Teams trained by TorchRL: results/torchrl-teams.md
       - Speed: results/speed.md
   - Architecture: architecture.md

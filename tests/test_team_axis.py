@@ -109,3 +109,26 @@ def test_the_marl_eval_export_has_its_documented_schema(tmp_path):
         assert len(run["absolute_metrics"]["return"]) == 4 and set(run["absolute_metrics"]["win_rate"]) <= {0.0, 1.0}
         assert sum(run["absolute_metrics"]["win_rate"]) / 4 == results.teams["a" if run is runs["a"] else "b"].get(
             "direct", policy="lw")["win_rate"]
+
+
+def test_the_leaderboard_takes_the_worst_cell_of_each_threat_model():
+    from torchrl_marl_attack.experiments.leaderboard import leaderboard, render_leaderboard
+
+    def cell(path, attack, win, **extra):
+        return {"path": path, "summary": {"attack": attack, "win_rate": win, "win_rate_ci95": [win - 0.01, win + 0.01],
+                                          "mean_return": 0.0, **extra}}
+
+    runs = {"strong": {"cells": [cell("clean", "none", 0.9), cell("d/lw", "direct", 0.3), cell("d/owr", "direct", 0.1),
+                                 cell("p/cap30", "perturb", 0.5, crafter_options={"max_l1": 30.0}),
+                                 cell("p/cap30b", "perturb", 0.4, crafter_options={"max_l1": 30}),
+                                 cell("q", "perturb", 0.6, access="queries")]},
+            "weak": {"cells": [cell("clean", "none", 0.95), cell("d/lw", "direct", 0.05)]}}
+    rows = leaderboard(runs)
+    assert [r["team"] for r in rows] == ["strong", "weak"]  # most robust (highest worst case) first
+    strong = rows[0]
+    assert strong["worst"]["direct"]["cell"] == "d/owr" and strong["worst"]["white-box, L1 <= 30"]["score"] == 0.4
+    assert strong["worst"]["query-only"]["score"] == 0.6 and "white-box, L1 <= 16" not in strong["worst"]
+    page = render_leaderboard(rows, "cmd", {"strong": "a.json", "weak": "b.json"})
+    assert "| strong | 90.0%" in page and "`d/owr`" in page
+    with pytest.raises(ValueError, match="no clean cell"):
+        leaderboard({"x": {"cells": [cell("d", "direct", 0.1)]}})
