@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from tensordict.nn.distributions import NormalParamExtractor  # noqa: F401  (the import TorchRL users have)
-from torchrl.envs import InitTracker, TransformedEnv, VmasEnv
+from torchrl.envs import TransformedEnv, VmasEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import GRUModule, MLP, MultiAgentMLP, ProbabilisticActor, QValueModule, VDNMixer
 from torch.distributions import Categorical

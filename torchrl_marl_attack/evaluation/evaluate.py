@@ -76,7 +76,6 @@ class EvaluationResult:
         ``queries_sum``. Per attacked step [S] (``step/<name>``): the battle index and every measure
         (``success``, ``l0``, ``l1``, ...), the entries the summary's rates and means are over.
         """
-        import numpy as np
 
         out = {"return": self.returns.numpy(), "length": self.lengths.numpy()}
         for name, value in (("won", self.won), ("truncated", self.truncated), ("scheduled", self.scheduled),

@@ -46,7 +46,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import InitTracker, TensorDictPrimer
 from torchrl.modules import GRUModule, LSTMModule, QValueModule
 
-from torchrl_marl_attack.teams.protocol import (ACTION_KEY, CHOSEN_KEY, GROUP, SCORE_KEY, TeamMismatchError,
+from torchrl_marl_attack.teams.protocol import (GROUP, TeamMismatchError,
                                                 TeamProtocol, state_fingerprint)
 
 __all__ = ["TorchRLTeam", "score_part"]
