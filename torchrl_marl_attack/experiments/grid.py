@@ -225,7 +225,11 @@ class Grid:
         """
         _check_keys(d, GRID_KEYS, "grid")
         adversaries = {}
-        for label, ref in (d.get("adversaries") or {}).items():
+        given = d.get("adversaries") or {}
+        if not isinstance(given, Mapping):
+            raise ValueError(f"grid: adversaries must be a mapping of label -> {{policy, checkpoint, shipped, train}}, "
+                             f"got {given!r}")
+        for label, ref in given.items():
             _check_keys(ref, ADVERSARY_KEYS, f"adversary {label!r}")
             policy = str(ref.get("policy", "")).strip().lower()
             if policy not in LEARNED_TARGETS:
@@ -233,8 +237,14 @@ class Grid:
                                  f"policy; choose one of {list(LEARNED_TARGETS)}")
             if not ref.get("checkpoint") and not ref.get("shipped"):
                 raise ValueError(f"adversary {label!r} needs a checkpoint or a shipped name prefix")
+            train = ref.get("train") or ()
+            if not isinstance(train, (list, tuple)) or not all(isinstance(t, str) for t in train):
+                raise ValueError(f"adversary {label!r}: train must be a list of recipe overrides (strings), got {train!r}")
+            for key in ("checkpoint", "shipped"):
+                if ref.get(key) and not isinstance(ref.get(key), (str, list, tuple)):
+                    raise ValueError(f"adversary {label!r}: {key} must be a name or path, got {ref.get(key)!r}")
             adversaries[str(label)] = AdversaryRef(str(label), policy, ref.get("checkpoint") or None,
-                                                   ref.get("shipped") or None, tuple(ref.get("train") or ()))
+                                                   ref.get("shipped") or None, tuple(train))
         default_victims = _victims(d.get("victims"), n_agents, "grid")
         seeds = d.get("seeds", [0])
         if isinstance(seeds, int) and not isinstance(seeds, bool):
@@ -252,12 +262,17 @@ class Grid:
             episodes = section.get("episodes")
             if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
                 raise ValueError(f"section {name!r}: episodes must be an integer >= 1, got {episodes!r}")
-            base = dict(section.get("spec") or {})
+            base = section.get("spec") or {}
+            if not isinstance(base, Mapping):
+                raise ValueError(f"section {name!r}: spec must be a mapping of attack spec fields, got {base!r}")
+            base = dict(base)
             for forbidden in ("victim", "seed"):
                 if forbidden in base:
                     raise ValueError(f"section {name!r}: spec sets {forbidden!r}, which the grid sets "
                                      f"(grid or section 'victims', grid 'seeds')")
             axes = section.get("axes") or {}
+            if not isinstance(axes, Mapping):
+                raise ValueError(f"section {name!r}: axes must be a mapping of axis name -> axis, got {axes!r}")
             if not isinstance(axes, Mapping):
                 raise ValueError(f"section {name!r}: axes must be a mapping, got {axes!r}")
             entries = [[(str(axis), label, fields) for label, fields in _axis_entries(name, str(axis), value)]
