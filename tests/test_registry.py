@@ -157,3 +157,30 @@ def test_train_team_chooses_its_loss_by_name_or_class(tmp_path):
     finally:
         TEAM_LOSSES.unregister("counting")
     assert CountingQMixerLoss.calls > 0
+
+
+def test_a_target_registered_from_outside_runs_through_spec_and_evaluation():
+    from torchrl_marl_attack.attacks import TARGET_POLICIES, TARGET_REGISTRY, register_target
+    from torchrl_marl_attack.attacks.targets import TargetPolicy
+
+    class SecondBest(TargetPolicy):
+        """The victim's second-highest legal score: the nearest lure."""
+
+        in_keys = [("agents", "action_mask"), ("agents", "action_value")]
+
+        def choose(self, tensordict, mask):
+            q = tensordict.get(("agents", "action_value"))[..., self.victim, :].masked_fill(~mask, -torch.inf)
+            best = q.argmax(-1, keepdim=True)
+            second = q.scatter(-1, best, -torch.inf).argmax(-1)
+            return torch.where(mask.sum(-1) > 1, second, best.squeeze(-1))
+
+    with pytest.raises(ValueError, match="unknown target policy 'second_best'"):
+        AttackSpec("direct", target="second_best")
+    register_target("second_best", lambda team, victim, n_agents, adversary=None, seed=None: SecondBest(victim, n_agents))
+    try:
+        assert "second_best" in TARGET_POLICIES
+        s = evaluate_attack(AttackSpec("perturb", target="second_best", crafter="djsma"), "pretrained:qmix_2s3z",
+                            episodes=4)
+        assert s["target"] == "second_best" and s["target_success_rate"] > 0.5
+    finally:
+        TARGET_REGISTRY.unregister("second_best")

@@ -14,6 +14,8 @@ from torchrl_marl_attack.attacks.factory import (
     CRAFTER_OPTIONS,
     CRAFTERS,
     TARGET_POLICIES,
+    TARGET_REGISTRY,
+    register_target,
     check_crafter_options,
     make_crafter,
     make_direct_control_policy,
@@ -34,6 +36,6 @@ from torchrl_marl_attack.attacks.targets import (
 )
 
 __all__ = ["CRAFTER_OPTIONS", "CRAFTERS", "CRAFTER_REGISTRY", "register_crafter", "make_crafter", "FGSM", "JSMA", "CraftResult", "Crafter", "DynamicJSMA", "ItFGSM", "AttackOutcome", "ObservationAttack",
-           "make_observation_attack_policy", "stateless_q", "TARGET_POLICIES", "make_direct_control_policy", "make_target_policy", "TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
+           "make_observation_attack_policy", "stateless_q", "TARGET_POLICIES", "TARGET_REGISTRY", "register_target", "make_direct_control_policy", "make_target_policy", "TARGET_KEY", "DirectControl", "LearnedTarget", "LocalWorstTarget", "QMixWorstTarget", "RandomTarget",
            "TargetPolicy", "VICTIM_MASK_KEY", "THREAT_MODELS", "threat_model",
            "AttackSpec", "build_attack_policy", "ObservationAttackTransform", "check_victim", "check_crafter_options"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 from tensordict.nn import TensorDictSequential
 
 from torchrl_marl_attack.attacks.crafters import CRAFTER_REGISTRY
-from torchrl_marl_attack.registry import RegistryNames, RegistryOptions
+from torchrl_marl_attack.registry import Registry, RegistryNames, RegistryOptions
 from torchrl_marl_attack.attacks.targets import (
     DirectControl,
     LearnedTarget,
@@ -15,11 +15,71 @@ from torchrl_marl_attack.attacks.targets import (
     TargetPolicy,
 )
 
-__all__ = ["TARGET_POLICIES", "CRAFTERS", "CRAFTER_OPTIONS", "make_target_policy", "make_direct_control_policy",
+__all__ = ["TARGET_POLICIES", "TARGET_REGISTRY", "register_target", "CRAFTERS", "CRAFTER_OPTIONS", "make_target_policy", "make_direct_control_policy",
            "make_crafter", "check_crafter_options"]
 
-#: Target-policy names accepted by :func:`make_target_policy` (and the recipes).
-TARGET_POLICIES = ("random", "lw", "qmix_worst", "qmix_worst_joint", "ow", "owr")
+#: The target policies by name: ``factory(team, victim, n_agents, adversary=None, seed=None) -> TargetPolicy``
+#: (:func:`register_target`); the built-in ones below.
+TARGET_REGISTRY = Registry("target policy")
+
+
+def register_target(name: str, factory=None, *, overwrite: bool = False):
+    """Registers target policy ``name``: ``factory(team, victim, n_agents, adversary=None, seed=None)`` returns a
+    :class:`~torchrl_marl_attack.attacks.targets.TargetPolicy` (it reads what the team policy wrote: the scores
+    ``("agents", "action_value")``, the mask, the state). Use directly or as a decorator; then
+    ``AttackSpec(target=name)``, grids and the recipes take it.
+
+        >>> from torchrl_marl_attack.attacks.targets import TargetPolicy
+        >>> class FirstLegal(TargetPolicy):
+        ...     in_keys = [("agents", "action_mask")]
+        ...     def choose(self, tensordict, mask):
+        ...         return mask.long().argmax(-1)
+        >>> _ = register_target("first_legal", lambda team, victim, n_agents, adversary=None, seed=None:
+        ...                     FirstLegal(victim, n_agents))
+        >>> "first_legal" in TARGET_POLICIES
+        True
+        >>> TARGET_REGISTRY.unregister("first_legal")
+    """
+
+    def add(f):
+        if not callable(f):
+            raise TypeError(f"register_target takes a factory (team, victim, n_agents, adversary, seed), got {f!r}")
+        return TARGET_REGISTRY.register(name, f, overwrite=overwrite)
+
+    return add if factory is None else add(factory)
+
+
+def _learned(name):
+    def make(team, victim, n_agents, adversary=None, seed=None):
+        if adversary is None:
+            raise ValueError(f"target policy {name!r} needs a trained adversary checkpoint")
+        if len(adversary.victims) > 1:
+            raise ValueError(f"the {name} adversary is a joint one, for victims {adversary.victims} together: attack "
+                             f"them all (AttackSpec(victims={adversary.victims}, adversary=...)), not victim {victim} "
+                             f"alone")
+        if adversary.victim != victim:
+            raise ValueError(f"the {name} adversary was trained for victim {adversary.victim}, not victim {victim}")
+        return LearnedTarget(adversary.network, victim, n_agents, state_key="state" if adversary.state_dim else None)
+
+    return make
+
+
+def _qmix_worst(name):
+    def make(team, victim, n_agents, adversary=None, seed=None):  # one victim: its joint action is its action
+        return QMixWorstTarget(team.require_mixer(f"target {name!r}"), victim, n_agents)
+
+    return make
+
+
+register_target("random", lambda team, victim, n_agents, adversary=None, seed=None: RandomTarget(victim, n_agents, seed=seed))
+register_target("lw", lambda team, victim, n_agents, adversary=None, seed=None: LocalWorstTarget(victim, n_agents))
+register_target("qmix_worst", _qmix_worst("qmix_worst"))
+register_target("qmix_worst_joint", _qmix_worst("qmix_worst_joint"))
+register_target("ow", _learned("ow"))
+register_target("owr", _learned("owr"))
+
+#: Target-policy names accepted by :func:`make_target_policy` (and the recipes): the registry's, live.
+TARGET_POLICIES = RegistryNames(TARGET_REGISTRY)
 
 
 def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=None, seed: int | None = None) -> TargetPolicy:
@@ -35,23 +95,7 @@ def make_target_policy(name: str, team, victim: int, n_agents: int, adversary=No
             :class:`~torchrl_marl_attack.pretrained.Adversary` (its network is used).
         seed: seed of the random target.
     """
-    name = str(name).lower()
-    if name not in TARGET_POLICIES:
-        raise ValueError(f"unknown target policy {name!r}; choose one of {list(TARGET_POLICIES)}")
-    if name == "random":
-        return RandomTarget(victim, n_agents, seed=seed)
-    if name == "lw":
-        return LocalWorstTarget(victim, n_agents)
-    if name in ("qmix_worst", "qmix_worst_joint"):  # one victim: its joint action is its action
-        return QMixWorstTarget(team.require_mixer(f"target {name!r}"), victim, n_agents)
-    if adversary is None:
-        raise ValueError(f"target policy {name!r} needs a trained adversary checkpoint")
-    if len(adversary.victims) > 1:
-        raise ValueError(f"the {name} adversary is a joint one, for victims {adversary.victims} together: attack them "
-                         f"all (AttackSpec(victims={adversary.victims}, adversary=...)), not victim {victim} alone")
-    if adversary.victim != victim:
-        raise ValueError(f"the {name} adversary was trained for victim {adversary.victim}, not victim {victim}")
-    return LearnedTarget(adversary.network, victim, n_agents, state_key="state" if adversary.state_dim else None)
+    return TARGET_REGISTRY.get(str(name).strip().lower())(team, victim, n_agents, adversary=adversary, seed=seed)
 
 
 def make_direct_control_policy(team, target: TargetPolicy | None) -> TensorDictSequential:
