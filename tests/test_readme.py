@@ -30,6 +30,7 @@ def test_the_readme_is_short_and_has_a_quick_start():
     assert kinds.count("bash") >= 3 and "python" in kinds
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(quickstart_blocks())))
 def test_a_quick_start_block_runs(index, tmp_path):
     kind, code = quickstart_blocks()[index]

@@ -24,13 +24,8 @@ def test_iqm_and_the_bootstrap_interval_by_hand():
     assert bootstrap_ci(x, np.mean, reps=4000, seed=1) == [lo, hi]  # seeded: the same interval
 
 
-def test_a_grid_runs_for_every_team_and_is_summarised_across_them(tmp_path):
-    teams = []
-    for i in range(3):
-        folder = tmp_path / f"t{i}"
-        folder.mkdir()
-        team, _ = tiny_checkpoints(folder)
-        teams.append(str(team))
+def test_a_grid_runs_for_every_team_and_is_summarised_across_them(tmp_path, tiny_teams):
+    teams = tiny_teams(3)
     grid = Grid.from_dict(GRID, n_agents=3)
     results = run_team_grid(grid, teams, tmp_path / "out", labels=["a", "b", "c"], progress=False)
     assert list(results.teams) == ["a", "b", "c"]
@@ -86,16 +81,12 @@ def test_every_cell_writes_the_per_battle_records_its_summary_is_computed_from(t
         check_battle_records(records, summary)
 
 
-def test_the_marl_eval_export_has_its_documented_schema(tmp_path):
+def test_the_marl_eval_export_has_its_documented_schema(tmp_path, tiny_teams):
     import json
 
     from torchrl_marl_attack.experiments.teams import marl_eval_json
 
-    teams = []
-    for i in range(2):
-        folder = tmp_path / f"t{i}"
-        folder.mkdir()
-        teams.append(str(tiny_checkpoints(folder)[0]))
+    teams = tiny_teams(2)
     grid = Grid.from_dict(GRID, n_agents=3)
     results = run_team_grid(grid, teams, tmp_path / "out", labels=["a", "b"], progress=False)
     data = json.loads(json.dumps(marl_eval_json(results, tmp_path / "out", algorithm="qmix")))

@@ -36,6 +36,7 @@ def test_the_wheel_holds_the_configs_checkpoints_and_the_command(wheel):
     assert "tma = torchrl_marl_attack.cli:main" in zipfile.ZipFile(wheel).read(entry_points).decode()
 
 
+@pytest.mark.slow
 def test_the_installed_wheel_runs_the_quick_start_outside_any_checkout(wheel, tmp_path):
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
