@@ -123,3 +123,18 @@ def test_the_leaderboard_takes_the_worst_cell_of_each_threat_model():
     assert "| strong | 90.0%" in page and "`d/owr`" in page
     with pytest.raises(ValueError, match="no clean cell"):
         leaderboard({"x": {"cells": [cell("d", "direct", 0.1)]}})
+
+
+def test_tma_leaderboard_writes_the_page_and_its_json(tmp_path):
+    import json
+
+    from torchrl_marl_attack.cli import main
+
+    run = {"cells": [{"path": "clean", "summary": {"attack": "none", "win_rate": 0.9, "win_rate_ci95": [0.8, 0.95],
+                                                   "mean_return": 1.0}},
+                     {"path": "d/lw", "summary": {"attack": "direct", "win_rate": 0.2, "win_rate_ci95": [0.1, 0.3],
+                                                  "mean_return": 0.1}}]}
+    (tmp_path / "r.json").write_text(json.dumps(run))
+    assert main(["leaderboard", f"mine={tmp_path / 'r.json'}", "--out", str(tmp_path / "lb.md")]) == 0
+    assert "| mine | 90.0%" in (tmp_path / "lb.md").read_text()
+    assert json.loads((tmp_path / "lb.json").read_text())[0]["worst"]["direct"]["score"] == 0.2

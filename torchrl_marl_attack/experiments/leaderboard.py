@@ -14,7 +14,7 @@ A threat model with no cell in a run is ``-`` there: worst cases are over what e
 names each row's run. A run whose adversaries are one per team (not the worst of several training seeds) says so in
 its row's note.
 
-    python -m torchrl_marl_attack.experiments.leaderboard RUN/results.json ... --out leaderboard.md
+    tma leaderboard LABEL=RUN/results.json ... --out leaderboard.md   # or python -m torchrl_marl_attack.experiments.leaderboard
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     rows = leaderboard(runs)
     import shlex
 
-    command = "python -m torchrl_marl_attack.experiments.leaderboard " + " ".join(
+    command = "tma leaderboard " + " ".join(
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     text = render_leaderboard(rows, command, sources, args.note)
     atomic_write(args.out, lambda tmp: Path(tmp).write_text(text))

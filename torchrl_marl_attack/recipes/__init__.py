@@ -21,6 +21,7 @@ RECIPES = {
     "select": "select_checkpoint",
     "detector": "detector",
     "compare-runs": "compare_runs",
+    "leaderboard": "leaderboard",
     "demo": "demo",
 }
 
