@@ -138,3 +138,20 @@ def test_tma_leaderboard_writes_the_page_and_its_json(tmp_path):
     assert main(["leaderboard", f"mine={tmp_path / 'r.json'}", "--out", str(tmp_path / "lb.md")]) == 0
     assert "| mine | 90.0%" in (tmp_path / "lb.md").read_text()
     assert json.loads((tmp_path / "lb.json").read_text())[0]["worst"]["direct"]["score"] == 0.2
+
+
+def test_claims_are_checked_for_every_team_and_for_the_median_team(tmp_path, tiny_teams):
+    from torchrl_marl_attack.experiments.teams import claims_across_teams
+
+    teams = tiny_teams(3)
+    grid = Grid.from_dict(GRID, n_agents=3)
+    results = run_team_grid(grid, teams, tmp_path / "out", labels=["a", "b", "c"], progress=False)
+    returns = sorted(r.get("direct", policy="none")["mean_return"] for r in results.teams.values())
+    claims = [{"claim": "clean return at least the lowest team's", "kind": "at_least",
+               "cell": {"section": "direct", "policy": "none"}, "metric": "mean_return", "value": returns[0]},
+              {"claim": "clean return at least the median team's and a bit", "kind": "at_least",
+               "cell": {"section": "direct", "policy": "none"}, "metric": "mean_return", "value": returns[1] + 1e-9}]
+    low, above_median = claims_across_teams(claims, results)
+    assert low["every_team"] is True and low["median_team"] is True
+    assert above_median["every_team"] is False and above_median["median_team"] is False
+    assert sum(above_median["per_team"].values()) == sum(r > returns[1] + 1e-9 for r in returns)  # those above it

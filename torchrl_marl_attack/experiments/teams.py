@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["TeamGridResults", "run_team_grid", "across_teams", "iqm", "bootstrap_ci", "check_teams", "marl_eval_json"]
+__all__ = ["TeamGridResults", "run_team_grid", "across_teams", "iqm", "bootstrap_ci", "check_teams", "marl_eval_json",
+           "median_team", "claims_across_teams"]
 
 
 def iqm(values) -> float:
@@ -167,4 +168,42 @@ def marl_eval_json(results: TeamGridResults, output_dir, algorithm: str = "team"
                 metrics["win_rate"] = [float(v) for v in rec["won"]]
             run = {"step_1": {"step_count": 0, **metrics}, "absolute_metrics": metrics}
             out.setdefault(env, {}).setdefault(cell.key.path, {}).setdefault(algorithm, {})[label] = run
+    return out
+
+
+def median_team(results: TeamGridResults):
+    """A :class:`~torchrl_marl_attack.experiments.GridResults` whose every cell's numeric summary field is the median
+    over the teams that ran it (other fields: the first team's): the "median team" a claim is checked on."""
+    import copy
+
+    from torchrl_marl_attack.experiments.run import GridResults
+
+    first = next(iter(results.teams.values()))
+    summaries = {}
+    for cell in results.grid.cells:
+        ran = [r.summaries[cell.key] for r in results.teams.values() if cell.key in r.summaries]
+        if not ran:
+            continue
+        merged = copy.deepcopy(ran[0])
+        for k, v in ran[0].items():
+            values = [s.get(k) for s in ran]
+            if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in values):
+                merged[k] = float(np.median(values))
+        summaries[cell.key] = merged
+    return GridResults(results.grid, summaries, dict(first.not_run), team="median team")
+
+
+def claims_across_teams(claims: list[dict], results: TeamGridResults) -> list[dict]:
+    """Each claim checked on every team and on the median team (:func:`median_team`): ``{claim, per_team: {label:
+    True/False/None}, every_team, median_team}`` (``every_team`` None where some team did not run its cells)."""
+    from torchrl_marl_attack.experiments.report import check_claims
+
+    per_team = {label: check_claims(claims, r) for label, r in results.teams.items()}
+    median = check_claims(claims, median_team(results))
+    out = []
+    for i, claim in enumerate(claims):
+        holds = {label: checked[i]["holds"] for label, checked in per_team.items()}
+        every = None if any(h is None for h in holds.values()) else all(holds.values())
+        out.append({"claim": claim["claim"], "per_team": holds, "every_team": every,
+                    "median_team": median[i]["holds"], "median_measured": median[i]["measured"]})
     return out
