@@ -8,7 +8,6 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
-from tensordict.nn.distributions import NormalParamExtractor  # noqa: F401  (the import TorchRL users have)
 from torchrl.envs import TransformedEnv, VmasEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import GRUModule, MLP, MultiAgentMLP, ProbabilisticActor, QValueModule, VDNMixer
@@ -54,7 +53,6 @@ class AgentGRU(TensorDictModuleBase):
         super().__init__()
         self.gru = gru
         self.in_keys = [(G, k) for k in gru.in_keys if k != "is_init"] + ["is_init"]
-        self.out_keys = [(G, *k) if isinstance(k, str) else (k[0], G, *k[1:]) for k in gru.out_keys]
         self.out_keys = [(G, gru.out_keys[0]), ("next", G, gru.out_keys[1][1])]
 
     def forward(self, td):

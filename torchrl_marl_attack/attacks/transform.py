@@ -87,15 +87,18 @@ class ObservationAttackTransform(Transform):
                                "or pass env=...")
         return parent, _EnvView(parent, self.container)
 
+    def _build(self):
+        from torchrl_marl_attack.attacks.build import build_attack_policy
+
+        specs, env = self._battle_env()
+        self.team.check_env(specs)
+        return build_attack_policy(self.spec, self.team, env, device=self._device)
+
     def attacked_policy(self):
         """The module form of the attack (:func:`~torchrl_marl_attack.attacks.build_attack_policy`), built on
         first use; every check of the spec against the team and the env happens there."""
         if self._policy is None:
-            from torchrl_marl_attack.attacks.build import build_attack_policy
-
-            specs, env = self._battle_env()
-            self.team.check_env(specs)
-            self._policy = build_attack_policy(self.spec, self.team, env, device=self._device)
+            self._policy = self._build()
         return self._policy
 
     def _attack(self, td: TensorDictBase) -> TensorDictBase:
@@ -140,8 +143,8 @@ class ObservationAttackTransform(Transform):
             fake = observation_spec.zero()
             batch = observation_spec.shape
             view = fake.reshape(-1) if len(batch) != 1 else fake
-            with torch.no_grad():
-                out = self.attacked_policy()(view.clone())
+            with torch.no_grad():  # a policy of its own: the battles' policy (a random target's draws) is untouched
+                out = self._build()(view.clone())
             attack = out.get("attack")
             self._attack_specs = {k: (tuple(v.shape[1:]), v.dtype) for k, v in attack.items(True, True)}
         specs = {}
