@@ -1,5 +1,7 @@
 """Every data door either builds or refuses with a ValueError (or, for a missing file, FileNotFoundError) that has
-a message: never another exception. Property-based (hypothesis) over JSON-like inputs near the valid ones."""
+a message: never another exception. Property-based (hypothesis) over JSON-like inputs near the valid ones, with a
+fixed sequence of examples (derandomize: the same inputs on every run, so CI cannot turn red by chance);
+run with a random seed locally to search further."""
 
 from __future__ import annotations
 
@@ -35,13 +37,13 @@ def _documented(call):
     # anything else propagates and fails the test
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(spec_dicts)
 def test_attack_spec_from_dict(d):
     _documented(lambda: AttackSpec.from_dict(d))
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(st.one_of(json_like, st.dictionaries(st.sampled_from(["detector", "quarantine", "other"]), scalars, max_size=3)))
 def test_defence_from_dict(d):
     _documented(lambda: Defence.from_dict(d))
@@ -56,7 +58,7 @@ grids = st.dictionaries(st.sampled_from(["sections", "victims", "seeds", "advers
     json_like, st.dictionaries(st.sampled_from(["s", "t"]), section, max_size=2)), max_size=4)
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(grids)
 def test_grid_from_dict(d):
     _documented(lambda: Grid.from_dict(d, n_agents=5))

@@ -303,7 +303,10 @@ class Grid:
                             raise ValueError(f"cell {key}: target {spec.target!r} needs an adversary; name an entry "
                                              f"of the grid's adversaries {sorted(adversaries)} as its target")
                         cells.append(Cell(key, spec, episodes, adversary))
-        return cls(cells, adversaries, dict(d.get("report") or {}), axes_of)
+        report = d.get("report") or {}
+        if not isinstance(report, Mapping):
+            raise ValueError(f"grid: report must be a mapping (title, tables, claims, figures), got {report!r}")
+        return cls(cells, adversaries, dict(report), axes_of)
 
     def select(self, section: str | None = None, victim: int | None = None, seed: int | None = None,
                **labels) -> list[Cell]:
