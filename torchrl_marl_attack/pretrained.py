@@ -147,11 +147,13 @@ def _versions() -> dict:
 
 def save_team(path, qnet: AgentQNetwork, mixer, *, map_name: str, mixer_kind: str, state_dim: int,
               mixer_embed_dim: int = 32, config: dict | None = None, extra: dict | None = None,
-              enemy_ai: str = "sticky") -> None:
+              enemy_ai: str = "sticky", hypernet_layers: int = 1, hypernet_embed: int = 64) -> None:
     """Writes the team's weights and metadata to ``path`` (safetensors), atomically.
 
     ``enemy_ai`` names the scripted AI the team was trained against (see
     :class:`~torchrl_marl_attack.envs.BattleConfig`); loading warns on another one.
+    ``hypernet_layers`` / ``hypernet_embed``: QMIX's hypernetworks (:func:`~torchrl_marl_attack.modules.make_mixer`;
+    written only where they are not this project's one layer).
     """
     tensors = {f"qnet.{k}": v.detach().cpu().contiguous() for k, v in qnet.state_dict().items()}
     tensors.update({f"mixer.{k}": v.detach().cpu().contiguous() for k, v in mixer.state_dict().items()})
@@ -160,7 +162,9 @@ def save_team(path, qnet: AgentQNetwork, mixer, *, map_name: str, mixer_kind: st
         "map": map_name,
         "enemy_ai": enemy_ai,
         "qnet": qnet.config(),
-        "mixer": {"kind": mixer_kind, "state_dim": state_dim, "embed_dim": mixer_embed_dim},
+        "mixer": {"kind": mixer_kind, "state_dim": state_dim, "embed_dim": mixer_embed_dim,
+                  **({"hypernet_layers": hypernet_layers, "hypernet_embed": hypernet_embed}
+                     if hypernet_layers != 1 else {})},
         "config": config or {},
         "versions": _versions(),
         **(extra or {}),
@@ -301,13 +305,34 @@ def _validated_team_meta(meta: dict, path) -> dict:
         raise CheckpointMismatchError(f"{path}: metadata mixer.kind={m.get('kind')!r} must be 'qmix' or 'vdn'")
     _field(m, "state_dim", path, int, "mixer.")
     _field(m, "embed_dim", path, int, "mixer.")
+    if m.get("hypernet_layers", 1) not in (1, 2):
+        raise CheckpointMismatchError(f"{path}: metadata mixer.hypernet_layers={m.get('hypernet_layers')!r} must be "
+                                      f"1 or 2")
+    if "hypernet_embed" in m:
+        _field(m, "hypernet_embed", path, int, "mixer.")
+    blank = q.get("init_blank")
+    if blank is not None and not (isinstance(blank, list) and len(blank) == 2
+                                  and all(isinstance(v, int) and not isinstance(v, bool) for v in blank)):
+        raise CheckpointMismatchError(f"{path}: metadata qnet.init_blank={blank!r} must be [start, stop]")
+    unknown = sorted(set(q) - {"obs_dim", "n_actions", "n_agents", "hidden_size", "recurrent", "init_blank"})
+    if unknown:
+        raise CheckpointMismatchError(f"{path}: metadata qnet has unknown field(s) {unknown}")
     with torch.device("meta"):  # shapes only: nothing is allocated
-        qnet = AgentQNetwork(**{k: q[k] for k in ("obs_dim", "n_actions", "n_agents", "hidden_size", "recurrent")})
-        mixer = make_mixer(m["kind"], n_agents=q["n_agents"], state_dim=m["state_dim"], embed_dim=m["embed_dim"],
-                           device="meta")
+        try:
+            qnet = AgentQNetwork(**q)
+        except ValueError as err:
+            raise CheckpointMismatchError(f"{path}: metadata qnet: {err}") from None
+        mixer = make_mixer(**_mixer_args(meta), device="meta")
     _check_tensor_shapes(path, qnet, "qnet.")
     _check_tensor_shapes(path, mixer, "mixer.")
     return meta
+
+
+def _mixer_args(meta: dict) -> dict:
+    """:func:`~torchrl_marl_attack.modules.make_mixer`'s arguments from a team's metadata."""
+    m = meta["mixer"]
+    return dict(kind=m["kind"], n_agents=meta["qnet"]["n_agents"], state_dim=m["state_dim"], embed_dim=m["embed_dim"],
+                hypernet_layers=m.get("hypernet_layers", 1), hypernet_embed=m.get("hypernet_embed", 64))
 
 
 def _validated_adversary_meta(meta: dict, path) -> dict:
@@ -362,9 +387,7 @@ def load_team(path, env=None, device="cpu") -> Team:
     tensors = load_file(path, device=str(device))
     qnet = AgentQNetwork(**meta["qnet"]).to(device)
     qnet.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("qnet.")})
-    m = meta["mixer"]
-    mixer = make_mixer(m["kind"], n_agents=meta["qnet"]["n_agents"], state_dim=m["state_dim"],
-                       embed_dim=m["embed_dim"], device=device)
+    mixer = make_mixer(**_mixer_args(meta), device=device)
     mixer.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("mixer.")})
     qnet.eval()
     mixer.eval()

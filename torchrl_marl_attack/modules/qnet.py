@@ -30,7 +30,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, InitTracker, TensorDictPrimer, TransformedEnv
 from torchrl.modules import EGreedyModule, QMixer, QValueModule, VDNMixer
 
-__all__ = ["AgentQNetwork", "AnnealedEGreedy", "make_mixer", "make_team_policy", "make_exploration", "team_env"]
+__all__ = ["AgentQNetwork", "AnnealedEGreedy", "HyperQMixer", "make_mixer", "make_team_policy", "make_exploration", "team_env"]
 
 OBS_KEY = ("agents", "observation")
 HIDDEN_KEY = ("agents", "rnn_hidden")
@@ -48,6 +48,10 @@ class AgentQNetwork(TensorDictModuleBase):
         n_agents: number of agents, for the hidden-state spec.
         hidden_size: width of the hidden layer and the GRU (pymarl: 64).
         recurrent: GRU if True, else a two-layer MLP.
+        init_blank: a feature range ``(start, stop)`` read as zeros at a battle's first step (where
+            ``"is_init"`` is set): pymarl feeds a zero last action there, where this battle's observation
+            holds the no-op's one-hot (:func:`torchrl_marl_attack.teams.load_pymarl_team` sets it); None
+            for this project's teams.
 
     Example:
         >>> import torch
@@ -60,10 +64,18 @@ class AgentQNetwork(TensorDictModuleBase):
         torch.Size([2, 7, 5, 11])
     """
 
-    def __init__(self, obs_dim: int, n_actions: int, n_agents: int, hidden_size: int = 64, recurrent: bool = True):
+    def __init__(self, obs_dim: int, n_actions: int, n_agents: int, hidden_size: int = 64, recurrent: bool = True,
+                 init_blank: tuple[int, int] | None = None):
         super().__init__()
         self.obs_dim, self.n_actions, self.n_agents = obs_dim, n_actions, n_agents
         self.hidden_size, self.recurrent = hidden_size, recurrent
+        if init_blank is not None:
+            start, stop = (int(v) for v in init_blank)
+            if not 0 <= start < stop <= obs_dim:
+                raise ValueError(f"init_blank={tuple(init_blank)} must be a range (start, stop) within the "
+                                 f"{obs_dim} features")
+            init_blank = (start, stop)
+        self.init_blank = init_blank
         self.fc1 = nn.Linear(obs_dim, hidden_size)
         if recurrent:
             self.rnn = nn.GRU(hidden_size, hidden_size, batch_first=True)
@@ -74,9 +86,22 @@ class AgentQNetwork(TensorDictModuleBase):
         self.out_keys = [VALUE_KEY, ("next", *HIDDEN_KEY)] if recurrent else [VALUE_KEY]
 
     def config(self) -> dict:
-        """The constructor arguments (checkpoint metadata)."""
-        return dict(obs_dim=self.obs_dim, n_actions=self.n_actions, n_agents=self.n_agents,
-                    hidden_size=self.hidden_size, recurrent=self.recurrent)
+        """The constructor arguments (checkpoint metadata; ``init_blank`` only where it is set)."""
+        config = dict(obs_dim=self.obs_dim, n_actions=self.n_actions, n_agents=self.n_agents,
+                      hidden_size=self.hidden_size, recurrent=self.recurrent)
+        if self.init_blank is not None:
+            config["init_blank"] = list(self.init_blank)
+        return config
+
+    def _blank(self, x: torch.Tensor, is_init: torch.Tensor | None) -> torch.Tensor:
+        """``x`` with the :attr:`init_blank` features zeroed where ``is_init`` (broadcast over the trailing
+        feature dimension); ``x`` itself where nothing is blanked."""
+        if self.init_blank is None or is_init is None:
+            return x
+        start, stop = self.init_blank
+        keep = torch.ones(x.shape[-1], dtype=torch.bool, device=x.device)
+        keep[start:stop] = False
+        return torch.where(keep | ~is_init.unsqueeze(-1), x, 0.0)
 
     def make_primer(self) -> TensorDictPrimer | None:
         """The transform that gives the env a zero GRU state (None for the MLP)."""
@@ -89,12 +114,14 @@ class AgentQNetwork(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get(OBS_KEY)
+        is_init = tensordict.get("is_init", None)
+        if self.init_blank is not None and is_init is not None:  # [*B, 1] -> [*B, 1 (agents)]
+            obs = self._blank(obs, is_init)
         x = torch.relu(self.fc1(obs))
         if self.recurrent:
             hidden = tensordict.get(HIDDEN_KEY, None)
             if hidden is None:
                 hidden = torch.zeros(*obs.shape[:-1], self.hidden_size, device=obs.device, dtype=obs.dtype)
-            is_init = tensordict.get("is_init", None)
             if is_init is not None:  # a new battle starts from a zero state: [*B, 1] -> [*B, 1, 1]
                 hidden = torch.where(is_init.unsqueeze(-1), 0.0, hidden)
             flat = x.reshape(-1, 1, self.hidden_size)
@@ -115,7 +142,9 @@ class AgentQNetwork(TensorDictModuleBase):
         hidden state, so the Q-values are the ones the agent would act on if it saw
         ``x``. Differentiable in ``x``; the hidden state is a constant.
         """
-        hidden = None
+        hidden, init = None, None
+        if self.init_blank is not None and tensordict.get("is_init", None) is not None:
+            init = tensordict.get("is_init").reshape(-1)  # per battle
         if self.recurrent:
             obs = tensordict.get(OBS_KEY)
             hidden = tensordict.get(HIDDEN_KEY, None)
@@ -128,6 +157,8 @@ class AgentQNetwork(TensorDictModuleBase):
             hidden = hidden.reshape(-1, self.hidden_size).detach()
 
         def q_fn(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+            if init is not None:
+                x = self._blank(x, init[index])
             z = torch.relu(self.fc1(x))
             if self.recurrent:
                 out, _ = self.rnn(z[:, None], hidden[index][None].contiguous())
@@ -140,6 +171,8 @@ class AgentQNetwork(TensorDictModuleBase):
             # analytic dQ/dx of one step (fc1 -> ReLU -> GRU cell -> fc2), batched matmuls only;
             # with weights [M, k, n], weights @ dQ/dx (see attacks.crafters.jacobian)
             with torch.no_grad():
+                if init is not None:
+                    x = self._blank(x, init[index])
                 pre = self.fc1(x)
                 z = torch.relu(pre)
                 gate = (pre > 0).to(x.dtype)[:, None, :]  # [M, 1, H]
@@ -165,7 +198,10 @@ class AgentQNetwork(TensorDictModuleBase):
                     coeff = torch.cat([c_n * hn * r * (1 - r), (h - n) * u * (1 - u), c_n], dim=-1)  # [M, 3H]
                     dz = (w2.repeat(1, 1, 3) * coeff[:, None, :]) @ self.rnn.weight_ih_l0  # [M, k, H]
                 q = self.fc2(out)
-                return q, (dz * gate) @ self.fc1.weight  # [M, k, obs]
+                jac = (dz * gate) @ self.fc1.weight  # [M, k, obs]
+                if init is not None:  # the blanked features do not move the first step's Q-values
+                    jac = self._blank(jac, init[index][:, None])
+                return q, jac
 
         q_fn.jacobian = q_and_jacobian
         return q_fn
@@ -194,14 +230,44 @@ class AgentQNetwork(TensorDictModuleBase):
         return self.fc2(x)
 
 
-def make_mixer(kind: str, n_agents: int, state_dim: int, embed_dim: int = 32, device="cpu") -> TensorDictModule:
+class HyperQMixer(QMixer):
+    """TorchRL's ``QMixer`` with two-layer hypernetworks for the mixing weights (pymarl's and EPyMARL's
+    ``hypernet_layers: 2``, the default of their QMIX configs): ``hyper_w_1`` and ``hyper_w_final`` are
+    ``Linear(state, hypernet_embed) -> ReLU -> Linear``, the rest (``hyper_b_1``, ``V``, the mixing) is
+    ``QMixer``'s. Written here because TorchRL's ``QMixer`` has one-layer hypernetworks only; its
+    parameter names are pymarl's, so a pymarl ``mixer.th`` loads as it is.
+
+        >>> m = HyperQMixer(state_shape=(120,), mixing_embed_dim=32, n_agents=5, hypernet_embed=64, device="cpu")
+        >>> m.mix(torch.zeros(4, 5, 1), torch.zeros(4, 120)).shape
+        torch.Size([4, 1])
+    """
+
+    def __init__(self, state_shape, mixing_embed_dim: int, n_agents: int, hypernet_embed: int = 64, device="cpu"):
+        super().__init__(state_shape=state_shape, mixing_embed_dim=mixing_embed_dim, n_agents=n_agents, device=device)
+        self.hypernet_embed = hypernet_embed
+        self.hyper_w_1 = nn.Sequential(nn.Linear(self.state_dim, hypernet_embed, device=device), nn.ReLU(),
+                                       nn.Linear(hypernet_embed, self.embed_dim * n_agents, device=device))
+        self.hyper_w_final = nn.Sequential(nn.Linear(self.state_dim, hypernet_embed, device=device), nn.ReLU(),
+                                           nn.Linear(hypernet_embed, self.embed_dim, device=device))
+
+
+def make_mixer(kind: str, n_agents: int, state_dim: int, embed_dim: int = 32, device="cpu",
+               hypernet_layers: int = 1, hypernet_embed: int = 64) -> TensorDictModule:
     """TorchRL's ``QMixer`` or ``VDNMixer`` as a TensorDict module on ``"state"``.
 
     Reads ``("agents", "chosen_action_value")`` [*B, n_agents, 1] (and ``"state"``
     for QMIX) and writes ``"chosen_action_value"`` [*B, 1], the team's Q_total.
+    ``hypernet_layers=2`` gives QMIX two-layer hypernetworks of width ``hypernet_embed``
+    (:class:`HyperQMixer`, pymarl's default); this project's teams have one.
     """
     if kind == "qmix":
-        mixer = QMixer(state_shape=(state_dim,), mixing_embed_dim=embed_dim, n_agents=n_agents, device=device)
+        if hypernet_layers == 1:
+            mixer = QMixer(state_shape=(state_dim,), mixing_embed_dim=embed_dim, n_agents=n_agents, device=device)
+        elif hypernet_layers == 2:
+            mixer = HyperQMixer(state_shape=(state_dim,), mixing_embed_dim=embed_dim, n_agents=n_agents,
+                                hypernet_embed=hypernet_embed, device=device)
+        else:
+            raise ValueError(f"hypernet_layers={hypernet_layers!r}; valid: [1, 2] (pymarl's QMixer has no other)")
         in_keys = [("agents", "chosen_action_value"), "state"]
     elif kind == "vdn":
         mixer = VDNMixer(n_agents=n_agents, device=device)

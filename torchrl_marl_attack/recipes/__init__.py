@@ -22,6 +22,7 @@ RECIPES = {
     "detector": "detector",
     "compare-runs": "compare_runs",
     "leaderboard": "leaderboard",
+    "import-pymarl": "import_pymarl",
     "demo": "demo",
 }
 

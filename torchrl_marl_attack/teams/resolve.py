@@ -21,7 +21,12 @@ weights) without building anything; :meth:`TeamSource.load` then builds the team
        "label": "my VDN team"}
 
   ``mixer`` is ``{"factory": ..., "weights": ..., "kwargs": ...}`` of the same form. Loading a
-  file never runs code from it: ``torch.load(weights_only=True)`` or safetensors.
+  file never runs code from it: ``torch.load(weights_only=True)`` or safetensors;
+* a dict with ``format: pymarl`` (or a card holding it): a pymarl / EPyMARL run's files
+  (:func:`~torchrl_marl_attack.teams.load_pymarl_team`, whose arguments are its fields)::
+
+      {"format": "pymarl", "agent": "models/qmix/2000000/agent.th", "mixer": "models/qmix/2000000/mixer.th",
+       "config": "sacred/1/config.json"}       # or map_name, obs_last_action, obs_agent_id, mixer_kind
 """
 
 from __future__ import annotations
@@ -40,7 +45,11 @@ __all__ = ["TeamSource", "team_source", "as_team", "read_team_card", "load_state
 
 #: the forms of ``team=`` (see the module docstring)
 TEAM_FORMS = ("'pretrained:NAME'", "a .safetensors path", "a TeamProtocol", "a TensorDict policy module",
-              "{factory, weights, task, ...}")
+              "{factory, weights, task, ...}", "{format: pymarl, agent, mixer, config}")
+
+#: the fields of the pymarl form (load_pymarl_team's arguments)
+_PYMARL_FIELDS = ("format", "agent", "mixer", "config", "map_name", "obs_last_action", "obs_agent_id", "mixer_kind",
+                  "enemy_ai", "label")
 
 _DICT_FIELDS = ("factory", "weights", "kwargs", "task", "score_key", "mixer", "label", "group", "obs_key",
                 "mask_key")
@@ -160,6 +169,15 @@ class TeamSource:
             team = load_team(self.path, env=env, device=device)
             team.label = self.label
             return team
+        if self.form == "pymarl":
+            from torchrl_marl_attack.pretrained import check_compatible
+            from torchrl_marl_attack.teams.pymarl import load_pymarl_team
+
+            team = load_pymarl_team(**{k: v for k, v in self.data.items() if k != "format"}, device=device)
+            team.label = self.label
+            if env is not None:
+                check_compatible(team.metadata, env, self.label)
+            return team.freeze()
         if self.form == "object":
             team = self.obj
         else:
@@ -185,6 +203,13 @@ class TeamSource:
             from torchrl_marl_attack.experiments.run import file_digest
 
             return file_digest(self.path)
+        if self.form == "pymarl":
+            h = hashlib.sha256(repr(sorted((k, repr(v)) for k, v in self.data.items()
+                                           if k not in ("label", "agent", "mixer", "config"))).encode())
+            for ref in (self.data.get("agent"), self.data.get("mixer"), self.data.get("config")):
+                if isinstance(ref, str):
+                    h.update(_digest_file(ref).encode())
+            return h.hexdigest()
         if self.form == "factory":
             h = hashlib.sha256(repr(sorted((k, repr(v)) for k, v in self.data.items() if k != "label")).encode())
             for ref in (self.data.get("weights"), (self.data.get("mixer") or {}).get("weights")):
@@ -247,6 +272,12 @@ def read_team_card(path) -> dict:
     def local(ref):
         return ref if ref is None or os.path.isabs(str(ref)) else os.path.join(here, str(ref))
 
+    if data.get("format") == "pymarl":  # its files, relative to the card
+        for k in ("agent", "mixer", "config"):
+            if isinstance(data.get(k), str):
+                data[k] = local(data[k])
+        data.setdefault("label", path)
+        return data
     data["weights"] = local(data.get("weights"))
     factory = data.get("factory")
     if isinstance(factory, str) and factory.count(":") == 1 and factory.split(":")[0].endswith(".py"):
@@ -312,6 +343,8 @@ def team_source(team, task=None) -> TeamSource:
                     for k, v in data.items()}
         except ImportError:
             pass
+        if "format" in data:
+            return _pymarl_source(data, task)
         unknown = sorted(set(data) - set(_DICT_FIELDS))
         if unknown:
             raise ValueError(f"team has unknown field(s) {unknown}; valid: {list(_DICT_FIELDS)}")
@@ -327,6 +360,33 @@ def team_source(team, task=None) -> TeamSource:
                 raise FileNotFoundError(f"team weights {ref!r} not found")
         return TeamSource("factory", _task_of(data["task"]), label=data.get("label") or data["factory"], data=data)
     raise TypeError(f"team must be one of {list(TEAM_FORMS)}, got {type(team).__name__}")
+
+
+def _pymarl_source(data: dict, task) -> TeamSource:
+    """The pymarl form, checked as data (fields, files, map) before anything is built."""
+    from torchrl_marl_attack.teams.pymarl import read_pymarl_config
+
+    if data["format"] != "pymarl":
+        raise ValueError(f"team format {data['format']!r} is unknown; valid: ['pymarl'] (or no format: "
+                         f"{{factory, weights, task}})")
+    unknown = sorted(set(data) - set(_PYMARL_FIELDS))
+    if unknown:
+        raise ValueError(f"a pymarl team has unknown field(s) {unknown}; valid: {list(_PYMARL_FIELDS)}")
+    if task is not None:
+        raise ValueError("task= is for a team given as a module; a pymarl team plays its SMAC map (map_name)")
+    if not data.get("agent"):
+        raise ValueError("a pymarl team needs agent: path/to/agent.th")
+    for k in ("agent", "mixer", "config"):
+        if isinstance(data.get(k), str) and not os.path.exists(data[k]):
+            raise FileNotFoundError(f"pymarl team {k} {data[k]!r} not found")
+    map_name = data.get("map_name") or read_pymarl_config(data.get("config")).get("map_name")
+    if not map_name:
+        raise ValueError("a pymarl team needs the SMAC map it plays: map_name: 2s3z (or a config with "
+                         "env_args.map_name)")
+    from torchrl_marl_attack.envs.maps import get_map
+
+    get_map(map_name)  # an unknown map is refused here, naming the valid ones
+    return TeamSource("pymarl", {"map": map_name}, label=data.get("label") or str(data["agent"]), data=data)
 
 
 def as_team(team, env=None, task=None, device="cpu") -> TeamProtocol:
