@@ -49,7 +49,7 @@ from torchrl_marl_attack.seeding import check_stream, stream_seed
 __all__ = ["TaskInfo", "TaskEnv", "TeamView", "FlatLayout", "make_task_env", "TASK_FAMILIES", "observation_bounds"]
 
 #: the families of :func:`make_task_env`, by the prefix of the name (a name without one is a combat map)
-TASK_FAMILIES = ("combat", "vmas", "pettingzoo")
+TASK_FAMILIES = ("combat", "vmas", "pettingzoo", "smacv2")
 
 GROUP = "agents"
 
@@ -183,8 +183,9 @@ class TaskEnv(TransformedEnv):
         return self.task.n_actions
 
     @property
-    def layout(self) -> FlatLayout:
-        return FlatLayout(self.task.obs_dim)
+    def layout(self):
+        """The features' names where the task has them (SMAC maps the battle also has), else a :class:`FlatLayout`."""
+        return self.__dict__.get("_layout") or FlatLayout(self.task.obs_dim)
 
 
 def _family(name: str) -> tuple[str, str]:
@@ -212,10 +213,11 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
     """``num_envs`` parallel episodes of task ``name`` in the team key layout.
 
     Args:
-        name: a combat map (``"2s3z"``, also ``"combat:2s3z"``), ``"vmas:<scenario>"`` or
+        name: a combat map (``"2s3z"``, also ``"combat:2s3z"``), ``"vmas:<scenario>"``,
             ``"pettingzoo:<module>"`` (a module with ``parallel_env``, e.g.
             ``"pettingzoo:mpe2.simple_spread_v4"``; PettingZoo's own are
-            ``"pettingzoo:pettingzoo.sisl.pursuit_v4"`` and the like). Actions must be discrete.
+            ``"pettingzoo:pettingzoo.sisl.pursuit_v4"`` and the like) or ``"smacv2:<map>"`` (StarCraft II
+            through TorchRL's ``SMACv2Env``, :mod:`~torchrl_marl_attack.envs.smac`). Actions must be discrete.
         num_envs, device: the batch and where it runs.
         seed, stream: as :class:`~torchrl_marl_attack.envs.CombatEnv`: the episodes of ``seed`` in
             seed stream ``stream`` (never another stream's).
@@ -237,6 +239,12 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
         if max_steps is not None:
             raise ValueError(f"max_steps does not apply to the combat map {rest!r} (its episode limit is the map's)")
         return make_env(rest, num_envs=num_envs, device=device, seed=seed, stream=stream, **kwargs)
+    if family == "smacv2":
+        from torchrl_marl_attack.envs.smac import make_smacv2_env
+
+        if max_steps is not None:
+            raise ValueError(f"max_steps does not apply to {name!r} (SMAC's episode limit is the map's)")
+        return make_smacv2_env(rest, num_envs=num_envs, device=device, seed=_battle_seed(seed, stream), **kwargs)
     if family == "vmas":
         from vmas import scenarios as vmas_scenarios
 

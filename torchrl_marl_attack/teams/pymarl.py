@@ -188,7 +188,7 @@ def _flags(n_inputs: int, base: int, n_actions: int, n_agents: int, cfg: dict, g
 def load_pymarl_team(agent, mixer=None, *, config=None, map_name: str | None = None,
                      obs_last_action: bool | None = None, obs_agent_id: bool | None = None,
                      mixer_kind: str | None = None, enemy_ai: str | None = None, label: str | None = None,
-                     device="cpu"):
+                     task: str | None = None, device="cpu"):
     """A pymarl / EPyMARL QMIX or VDN team as a :class:`~torchrl_marl_attack.pretrained.Team` (see the module
     docstring).
 
@@ -203,6 +203,8 @@ def load_pymarl_team(agent, mixer=None, *, config=None, map_name: str | None = N
         mixer_kind: ``"qmix"`` or ``"vdn"``, where the config does not say (default: ``"qmix"`` with a mixer).
         enemy_ai: the scripted enemy it is to meet (default: the battle's default); recorded in its metadata.
         label: how summaries name it (default: the agent file).
+        task: where it plays: this project's battle of ``map_name`` (None, the default) or StarCraft II's,
+            ``"smacv2:<map>"`` (TorchRL's ``SMACv2Env``; :mod:`~torchrl_marl_attack.envs.smac`).
         device: where its networks live.
     """
     from torchrl_marl_attack.envs.tasks import make_task_env
@@ -213,6 +215,11 @@ def load_pymarl_team(agent, mixer=None, *, config=None, map_name: str | None = N
     agent_path = "agent.th" if isinstance(agent, dict) else str(agent)
     mixer_path = None if mixer is None or isinstance(mixer, dict) else str(mixer)
     cfg = read_pymarl_config(config)
+    if task is not None and not (isinstance(task, str) and task.startswith("smacv2:") and len(task) > 7):
+        raise ValueError(f"task={task!r}: a pymarl team plays this project's battle (task=None) or StarCraft II's, "
+                         f"'smacv2:<map>' (e.g. 'smacv2:2s3z')")
+    if task is not None and map_name is None and cfg.get("map_name") is None:
+        map_name = task.split(":", 1)[1]
     map_name = _one("map_name", map_name, cfg.get("map_name"))
     if map_name is None:
         raise ValueError("which SMAC map the team plays: map_name='2s3z' (or a config with env_args.map_name)")
@@ -227,7 +234,10 @@ def load_pymarl_team(agent, mixer=None, *, config=None, map_name: str | None = N
     if mixer is not None:
         mixer_state = mixer if isinstance(mixer, dict) else load_state_dict_file(mixer)
     mix = _mixer_options(mixer_state, cfg, mixer_kind, mixer_path)
-    env = make_task_env(map_name, num_envs=1, seed=0)  # the sizes and the layout; no battle is played
+    from torchrl_marl_attack.envs.maps import MAPS
+
+    # the sizes and the layout (SMAC's, the battle's on the maps it has); no battle is played
+    env = make_task_env(map_name if map_name in MAPS else (task or map_name), num_envs=1, seed=0)
     layout, n_agents, n_actions = env.layout, int(env.n_agents), int(env.n_actions)
     state_dim = int(env.observation_spec["state"].shape[-1])
     base = sum(1 for n in layout.names if not n.startswith(("last_action/", "agent_id/")))
@@ -266,7 +276,8 @@ def load_pymarl_team(agent, mixer=None, *, config=None, map_name: str | None = N
 
     from torchrl_marl_attack.pretrained import FORMAT
 
-    meta = {"format": FORMAT, "map": map_name,
+    meta = {"format": FORMAT, "map": task or map_name,
+            **({"task": {"name": task, "max_steps": None, "kwargs": {}}} if task else {}),
             "enemy_ai": enemy_ai or BattleConfig().enemy_ai,
             "qnet": qnet.config(),
             "mixer": {"kind": mix["kind"], "state_dim": state_dim, "embed_dim": mix["embed_dim"],

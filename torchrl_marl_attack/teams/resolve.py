@@ -27,6 +27,10 @@ weights) without building anything; :meth:`TeamSource.load` then builds the team
 
       {"format": "pymarl", "agent": "models/qmix/2000000/agent.th", "mixer": "models/qmix/2000000/mixer.th",
        "config": "sacred/1/config.json"}       # or map_name, obs_last_action, obs_agent_id, mixer_kind
+
+* a dict with ``format: benchmarl``: a BenchMARL policy exported by ``examples/benchmarl_export.py``
+  (:func:`~torchrl_marl_attack.teams.benchmarl.load_benchmarl_team`): ``{"format": "benchmarl",
+  "export": "exported/policy.json"}``.
 """
 
 from __future__ import annotations
@@ -45,11 +49,12 @@ __all__ = ["TeamSource", "team_source", "as_team", "read_team_card", "load_state
 
 #: the forms of ``team=`` (see the module docstring)
 TEAM_FORMS = ("'pretrained:NAME'", "a .safetensors path", "a TeamProtocol", "a TensorDict policy module",
-              "{factory, weights, task, ...}", "{format: pymarl, agent, mixer, config}")
+              "{factory, weights, task, ...}", "{format: pymarl, agent, mixer, config}",
+              "{format: benchmarl, export}")
 
 #: the fields of the pymarl form (load_pymarl_team's arguments)
 _PYMARL_FIELDS = ("format", "agent", "mixer", "config", "map_name", "obs_last_action", "obs_agent_id", "mixer_kind",
-                  "enemy_ai", "label")
+                  "enemy_ai", "label", "task")
 
 _DICT_FIELDS = ("factory", "weights", "kwargs", "task", "score_key", "mixer", "label", "group", "obs_key",
                 "mask_key")
@@ -169,6 +174,13 @@ class TeamSource:
             team = load_team(self.path, env=env, device=device)
             team.label = self.label
             return team
+        if self.form == "benchmarl":
+            from torchrl_marl_attack.teams.benchmarl import load_benchmarl_team
+
+            team = load_benchmarl_team(self.data["export"], label=self.label).to(device)
+            if env is not None:
+                team.check_env(env)
+            return team.freeze()
         if self.form == "pymarl":
             from torchrl_marl_attack.pretrained import check_compatible
             from torchrl_marl_attack.teams.pymarl import load_pymarl_team
@@ -203,6 +215,11 @@ class TeamSource:
             from torchrl_marl_attack.experiments.run import file_digest
 
             return file_digest(self.path)
+        if self.form == "benchmarl":
+            from torchrl_marl_attack.teams.benchmarl import read_benchmarl_export
+
+            export = read_benchmarl_export(self.data["export"])
+            return hashlib.sha256((_digest_file(export["path"]) + _digest_file(export["weights"])).encode()).hexdigest()
         if self.form == "pymarl":
             h = hashlib.sha256(repr(sorted((k, repr(v)) for k, v in self.data.items()
                                            if k not in ("label", "agent", "mixer", "config"))).encode())
@@ -272,8 +289,8 @@ def read_team_card(path) -> dict:
     def local(ref):
         return ref if ref is None or os.path.isabs(str(ref)) else os.path.join(here, str(ref))
 
-    if data.get("format") == "pymarl":  # its files, relative to the card
-        for k in ("agent", "mixer", "config"):
+    if data.get("format") in ("pymarl", "benchmarl"):  # its files, relative to the card
+        for k in ("agent", "mixer", "config", "export"):
             if isinstance(data.get(k), str):
                 data[k] = local(data[k])
         data.setdefault("label", path)
@@ -366,20 +383,28 @@ def _pymarl_source(data: dict, task) -> TeamSource:
     """The pymarl form, checked as data (fields, files, map) before anything is built."""
     from torchrl_marl_attack.teams.pymarl import read_pymarl_config
 
+    if data["format"] == "benchmarl":
+        return _benchmarl_source(data, task)
     if data["format"] != "pymarl":
-        raise ValueError(f"team format {data['format']!r} is unknown; valid: ['pymarl'] (or no format: "
-                         f"{{factory, weights, task}})")
+        raise ValueError(f"team format {data['format']!r} is unknown; valid: ['pymarl', 'benchmarl'] (or no "
+                         f"format: {{factory, weights, task}})")
     unknown = sorted(set(data) - set(_PYMARL_FIELDS))
     if unknown:
         raise ValueError(f"a pymarl team has unknown field(s) {unknown}; valid: {list(_PYMARL_FIELDS)}")
     if task is not None:
-        raise ValueError("task= is for a team given as a module; a pymarl team plays its SMAC map (map_name)")
+        raise ValueError("task= is for a team given as a module; a pymarl team names its own (task: smacv2:<map>)")
     if not data.get("agent"):
         raise ValueError("a pymarl team needs agent: path/to/agent.th")
     for k in ("agent", "mixer", "config"):
         if isinstance(data.get(k), str) and not os.path.exists(data[k]):
             raise FileNotFoundError(f"pymarl team {k} {data[k]!r} not found")
+    task = data.get("task")
     map_name = data.get("map_name") or read_pymarl_config(data.get("config")).get("map_name")
+    if isinstance(task, str) and task.startswith("smacv2:"):
+        return TeamSource("pymarl", {"map": task, "task": {"name": task, "max_steps": None, "kwargs": {}}},
+                          label=data.get("label") or str(data["agent"]), data=data)
+    if task is not None:
+        raise ValueError(f"a pymarl team's task is 'smacv2:<map>' (StarCraft II) or none (the battle), got {task!r}")
     if not map_name:
         raise ValueError("a pymarl team needs the SMAC map it plays: map_name: 2s3z (or a config with "
                          "env_args.map_name)")
@@ -387,6 +412,22 @@ def _pymarl_source(data: dict, task) -> TeamSource:
 
     get_map(map_name)  # an unknown map is refused here, naming the valid ones
     return TeamSource("pymarl", {"map": map_name}, label=data.get("label") or str(data["agent"]), data=data)
+
+
+def _benchmarl_source(data: dict, task) -> TeamSource:
+    """The BenchMARL form, its export checked as data before anything is built."""
+    from torchrl_marl_attack.teams.benchmarl import read_benchmarl_export
+
+    unknown = sorted(set(data) - {"format", "export", "label"})
+    if unknown:
+        raise ValueError(f"a benchmarl team has unknown field(s) {unknown}; valid: ['format', 'export', 'label']")
+    if task is not None:
+        raise ValueError("task= is for a team given as a module; a BenchMARL export names its task")
+    if not data.get("export"):
+        raise ValueError("a benchmarl team needs export: path/to/policy.json (examples/benchmarl_export.py)")
+    export = read_benchmarl_export(data["export"])
+    return TeamSource("benchmarl", _task_of(export["task"]), label=data.get("label") or f"benchmarl:{data['export']}",
+                      data=data)
 
 
 def as_team(team, env=None, task=None, device="cpu") -> TeamProtocol:
