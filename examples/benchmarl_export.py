@@ -54,7 +54,8 @@ def write_export(mlp, *, in_key, out_key, kind: str, group: str, task: dict, alg
             "weights": "policy.safetensors"}
     if evaluation is not None:
         spec["evaluation"] = evaluation
-    weights = {k: v.detach().cpu().contiguous() for k, v in mlp.state_dict().items()}
+    # tensors only: torchrl 0.11's MultiAgentMLP state dict also holds its parameters' torch.Size entries
+    weights = {k: v.detach().cpu().contiguous() for k, v in mlp.state_dict().items() if isinstance(v, torch.Tensor)}
     _atomic(os.path.join(out, "policy.safetensors"), lambda tmp: save_file(weights, tmp))
     path = os.path.join(out, "policy.json")
     _atomic(path, lambda tmp: open(tmp, "w").write(json.dumps(spec, indent=2)))
@@ -115,12 +116,14 @@ def _evaluate(experiment, episodes: int, seed: int) -> dict:
     env = experiment.task.get_env_fun(num_envs=episodes, continuous_actions=False, seed=seed, device="cpu")()
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.rollout(experiment.max_steps, experiment.policy, break_when_any_done=False)
-    team_reward = td["next", "agents", "reward"].mean(-2)  # [episodes, T, 1]
-    return {"episodes": episodes, "seed": seed, "mean_return": float(team_reward.sum(1).mean()),
-            "note": "BenchMARL's env, VMAS seed as given (this project: stream=None)"}
+    team_reward = td["next", "agents", "reward"].mean(-2).squeeze(-1)  # [episodes, T]
+    done = td["next", "done"].reshape(episodes, -1).long()
+    before_first_done = (done.cumsum(-1) - done) == 0  # each episode up to and including its first done
+    return {"episodes": episodes, "seed": seed, "mean_return": float((team_reward * before_first_done).sum(1).mean()),
+            "note": "BenchMARL's env, VMAS seed as given (this project: stream=None); each episode to its first done"}
 
 
-def _experiment(algorithm: str, task: str, frames: int, seed: int, folder: str):
+def _experiment(algorithm: str, task: str, frames: int, seed: int, folder: str, minibatch_iters: int | None = None):
     from benchmarl.algorithms import IppoConfig, MappoConfig, QmixConfig, VdnConfig
     from benchmarl.environments import VmasTask
     from benchmarl.experiment import Experiment, ExperimentConfig
@@ -136,6 +139,8 @@ def _experiment(algorithm: str, task: str, frames: int, seed: int, folder: str):
     config.checkpoint_at_end = True
     config.evaluation = False
     config.sampling_device = config.train_device = "cpu"
+    if minibatch_iters is not None:  # BenchMARL's default (45 passes over each on-policy batch) is slow on CPU
+        config.on_policy_n_minibatch_iters = minibatch_iters
     return Experiment(task=getattr(VmasTask, task.upper()).get_from_yaml(),
                       algorithm_config=algorithms[algorithm].get_from_yaml(), model_config=MlpConfig.get_from_yaml(),
                       critic_model_config=MlpConfig.get_from_yaml(), seed=seed, config=config)
@@ -160,6 +165,8 @@ def main(argv=None) -> None:
     train.add_argument("--algorithm", default="mappo", choices=["mappo", "ippo", "qmix", "vdn"])
     train.add_argument("--task", default="navigation")
     train.add_argument("--frames", type=int, default=300_000)
+    train.add_argument("--minibatch-iters", type=int, default=None,
+                       help="on-policy passes over each batch (BenchMARL's default: 45)")
     export = sub.add_parser("export", help="export a BenchMARL checkpoint")
     export.add_argument("--checkpoint", required=True)
     export.add_argument("--algorithm", default=None, help="default: the checkpoint's")
@@ -169,7 +176,8 @@ def main(argv=None) -> None:
         p.add_argument("--episodes", type=int, default=200, help="BenchMARL-side evaluation episodes (0: none)")
     args = parser.parse_args(argv)
     if args.command == "train":
-        experiment = _experiment(args.algorithm, args.task, args.frames, args.seed, args.out)
+        torch.set_num_threads(1)
+        experiment = _experiment(args.algorithm, args.task, args.frames, args.seed, args.out, args.minibatch_iters)
         experiment.run()
         _export(experiment, args.algorithm, args.out, args.episodes, args.seed)
     else:

@@ -8,6 +8,9 @@ This script only uses torch, torchrl, tensordict, vmas and yaml. It trains
 * ``ippo`` -- a policy-based team: a shared categorical ``ProbabilisticActor``
   trained with ``ClipPPOLoss`` + ``GAE`` and a per-agent critic
   (as in ``sota-implementations/multiagent/mappo_ippo.py``, with discrete actions);
+* ``mappo`` -- a continuous-action team: a ``TanhNormal`` ``ProbabilisticActor`` (2-d force in
+  [-1, 1] per agent) trained with ``ClipPPOLoss`` and a centralised critic, VMAS's native
+  form (``mappo_ippo.py`` as TorchRL ships it, continuous actions);
 * ``gru``  -- a recurrent policy-based team: embedding MLP -> ``GRUModule`` (run per
   agent by the small ``AgentGRU`` wrapper below) -> logits MLP, trained with PPO.
   Each sample's log-probability is recomputed from the hidden state stored in
@@ -58,17 +61,22 @@ from torchrl.modules import (
     MultiAgentMLP,
     ProbabilisticActor,
     QValueModule,
+    TanhNormal,
     ValueOperator,
     VDNMixer,
 )
+from tensordict.nn import NormalParamExtractor
 from torchrl.objectives import ClipPPOLoss, QMixerLoss, SoftUpdate, ValueEstimators
 
 N_AGENTS = 3
 OBS = 18
 ACTIONS = 9
+CONTINUOUS_DIM = 2  # VMAS navigation's continuous action: a 2-d force
 MAX_STEPS = 100
 HIDDEN = 64  # width of every network, and the GRU's hidden size
 TASK = {"name": "vmas:navigation", "max_steps": MAX_STEPS, "kwargs": {"n_agents": N_AGENTS}}
+CONTINUOUS_TASK = {"name": "vmas:navigation", "max_steps": MAX_STEPS,
+                   "kwargs": {"n_agents": N_AGENTS, "continuous_actions": True}}
 
 EVAL_EPISODES = 64
 EVAL_SEED = 12345
@@ -77,8 +85,8 @@ EVAL_SEED = 12345
 # --------------------------------------------------------------------------- env
 
 
-def make_env(num_envs: int, seed: int, recurrent: bool = False) -> TransformedEnv:
-    """VMAS navigation with 3 agents and categorical actions.
+def make_env(num_envs: int, seed: int, recurrent: bool = False, continuous: bool = False) -> TransformedEnv:
+    """VMAS navigation with 3 agents and categorical actions (``continuous=True``: 2-d forces).
 
     ``recurrent=True`` adds what the GRU policy needs: an ``is_init`` flag and a
     zero-initialised per-agent hidden state ``("agents", "rs")`` of shape
@@ -87,8 +95,8 @@ def make_env(num_envs: int, seed: int, recurrent: bool = False) -> TransformedEn
     env = VmasEnv(
         "navigation",
         num_envs=num_envs,
-        continuous_actions=False,
-        categorical_actions=True,
+        continuous_actions=continuous,
+        categorical_actions=not continuous,
         max_steps=MAX_STEPS,
         seed=seed,
         n_agents=N_AGENTS,
@@ -173,6 +181,29 @@ def ippo_policy(seed: int = 0, num_cells: int = HIDDEN) -> ProbabilisticActor:
     return _categorical_actor(logits)
 
 
+def mappo_policy(seed: int = 0, num_cells: int = HIDDEN) -> ProbabilisticActor:
+    """Continuous per-agent actor with shared parameters: ``TanhNormal`` over a 2-d force in [-1, 1]."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        params = TensorDictModule(
+            torch.nn.Sequential(_agent_mlp(2 * CONTINUOUS_DIM, num_cells), NormalParamExtractor()),
+            in_keys=[("agents", "observation")],
+            out_keys=[("agents", "loc"), ("agents", "scale")],
+        )
+    return ProbabilisticActor(
+        module=params,
+        in_keys=[("agents", "loc"), ("agents", "scale")],
+        out_keys=[("agents", "action")],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": -1.0, "high": 1.0},
+        return_log_prob=True,
+    )
+
+
+def is_continuous(policy: torch.nn.Module) -> bool:
+    return any(getattr(m, "distribution_class", None) is TanhNormal for m in policy.modules())
+
+
 class AgentGRU(TensorDictModuleBase):
     """Run a ``GRUModule`` once per agent, on the ``"agents"`` sub-tensordict.
 
@@ -233,7 +264,7 @@ def gru_policy(seed: int = 0) -> ProbabilisticActor:
     return _categorical_actor(net)
 
 
-FACTORIES = {"vdn": vdn_policy, "ippo": ippo_policy, "gru": gru_policy}
+FACTORIES = {"vdn": vdn_policy, "ippo": ippo_policy, "gru": gru_policy, "mappo": mappo_policy}
 
 
 def is_recurrent(policy: torch.nn.Module) -> bool:
@@ -252,7 +283,7 @@ def evaluate(
     The team reward of a step is the mean over agents of the per-agent reward;
     an episode's return sums it up to (and including) the first ``done``.
     """
-    env = make_env(episodes, seed, recurrent=is_recurrent(policy))
+    env = make_env(episodes, seed, recurrent=is_recurrent(policy), continuous=is_continuous(policy))
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(MAX_STEPS, policy, break_when_any_done=False)
     env.close()
@@ -356,9 +387,14 @@ def train_ppo(
     so the loss recomputes each sample's log-probability in step mode and the
     minibatches can be shuffled freely.
     """
-    env = make_env(num_envs, seed, recurrent=is_recurrent(policy))
+    continuous = is_continuous(policy)
+    env = make_env(num_envs, seed, recurrent=is_recurrent(policy), continuous=continuous)
+    critic_net = _agent_mlp(1)
+    if continuous:  # MAPPO: the critic reads every agent's observation
+        critic_net = MultiAgentMLP(n_agent_inputs=OBS, n_agent_outputs=1, n_agents=N_AGENTS, centralised=True,
+                                   share_params=True, depth=2, num_cells=HIDDEN, activation_class=torch.nn.Tanh)
     critic = ValueOperator(
-        _agent_mlp(1),
+        critic_net,
         in_keys=[("agents", "observation")],
         out_keys=[("agents", "state_value")],
     )
@@ -451,7 +487,7 @@ def save_team(name: str, policy: torch.nn.Module, out: Path) -> Path:
     team = {
         "factory": f"examples.torchrl_teams:{name}_policy",
         "weights": str(weights),
-        "task": TASK,
+        "task": CONTINUOUS_TASK if name == "mappo" else TASK,
         "label": f"{name} (TorchRL, navigation)",
     }
     text = yaml.safe_dump(team, sort_keys=False).encode()

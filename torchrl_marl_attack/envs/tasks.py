@@ -65,6 +65,9 @@ class TaskInfo:
         has_win: the task reports ``"battle_won"`` (else the metrics are returns only).
         noop_means_dead: action 0 is the only legal action exactly when an agent is dead
             (the battle's rule; survival is read from it only where this holds).
+        continuous: the actions are vectors in a box (``n_actions`` is their size; a VMAS task made with
+            ``continuous_actions=True``), played by a :class:`~torchrl_marl_attack.teams.ContinuousTeam`
+            and attacked by :mod:`torchrl_marl_attack.attacks.continuous`.
     """
 
     name: str
@@ -75,6 +78,7 @@ class TaskInfo:
     episode_limit: int
     has_win: bool = False
     noop_means_dead: bool = False
+    continuous: bool = False
 
 
 @dataclass(frozen=True)
@@ -261,11 +265,14 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"task {name!r} needs max_steps, an integer >= 1 (the episode limit), got {max_steps!r}")
     battle_seed = _battle_seed(seed, stream)  # an unknown stream is refused before anything is built
+    continuous = bool(kwargs.pop("continuous_actions", False))
+    if continuous and family != "vmas":
+        raise ValueError(f"continuous_actions=True: the continuous-action tasks are VMAS's; {name!r} is not one")
     if family == "vmas":
         from torchrl.envs import VmasEnv
 
-        base = VmasEnv(rest, num_envs=num_envs, device=device, continuous_actions=False, categorical_actions=True,
-                       max_steps=max_steps, seed=battle_seed, **kwargs)
+        base = VmasEnv(rest, num_envs=num_envs, device=device, continuous_actions=continuous,
+                       categorical_actions=not continuous, max_steps=max_steps, seed=battle_seed, **kwargs)
     else:
         from torchrl.envs import PettingZooWrapper
         from torchrl.envs.utils import MarlGroupMapType
@@ -285,6 +292,14 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
     obs_spec = base.observation_spec[GROUP, "observation"]
     n_agents, obs_dim = obs_spec.shape[-2], obs_spec.shape[-1]
     action = base.full_action_spec[GROUP, "action"]
+    if continuous:
+        if not isinstance(action, Bounded):
+            raise ValueError(f"task {name!r} has {type(action).__name__} actions, not a box")
+        task = TaskInfo(name=name, n_agents=n_agents, n_actions=int(action.shape[-1]), obs_dim=obs_dim,
+                        state_dim=base.observation_spec["state"].shape[-1] if "state" in keys else n_agents * obs_dim,
+                        episode_limit=max_steps, continuous=True)
+        view = TeamView(n_agents, task.n_actions, make_state="state" not in keys, make_mask=False)
+        return TaskEnv(base, view, task)
     if not isinstance(action, Categorical):
         raise ValueError(f"task {name!r} has {type(action).__name__} actions; the team (QMIX) and the attacks need one "
                          f"discrete action per agent (a PettingZoo env: pass its discrete-action option, e.g. "

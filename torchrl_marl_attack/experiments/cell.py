@@ -91,6 +91,9 @@ def evaluate_attack(spec: AttackSpec, team, *, task=None, episodes: int = 1000, 
     keep_freed_memory()  # the crafters' temporaries reuse freed memory (see its docstring)
     source = team_source(team, task=task)
     team_meta = source.metadata
+    if ((team_meta.get("task") or {}).get("kwargs") or {}).get("continuous_actions"):
+        raise ValueError(f"{source.label} has continuous actions: the discrete attacks (scores over a set of actions) "
+                         f"do not apply; evaluate it with attacks.continuous.evaluate_continuous_attack")
     if team_meta.get("task") is None:  # the battle: another map or scripted AI may be asked for
         map_name, enemy_ai = map_name or team_meta["map"], enemy_ai or trained_enemy_ai(team_meta)
         n_agents = get_map(map_name).n_agents  # an unknown map is refused here

@@ -130,3 +130,28 @@ def load_benchmarl_team(export, label: str | None = None):
         raise TeamMismatchError(f"{data['path']}: a {data['kind']} model writes {expected}, the file says {out}")
     return TorchRLTeam(module, group=group, obs_key=key(data["in_key"]), task=data["task"],
                        label=label or f"benchmarl:{data.get('algorithm', '?')}:{data['path']}")
+
+
+def _format_metadata(data: dict) -> dict:
+    from torchrl_marl_attack.teams.torchrl_team import TorchRLTeam
+
+    return TorchRLTeam._metadata(read_benchmarl_export(data["export"])["task"])
+
+
+def _digested(data: dict) -> list:
+    export = read_benchmarl_export(data["export"])
+    return [export["path"], export["weights"]]
+
+
+from torchrl_marl_attack.teams.resolve import TeamFormat, register_team_format  # noqa: E402 (resolve reads this module lazily)
+
+
+class _BenchMARLFormat(TeamFormat):
+    def digested(self, data: dict) -> list:  # the policy file and its weights
+        return _digested(data)
+
+
+register_team_format(_BenchMARLFormat(
+    name="benchmarl", fields=("export",), required=("export",), files=("export",), metadata=_format_metadata,
+    load=lambda data, device: load_benchmarl_team(data["export"]).to(device),
+    describe={"export": "path/to/policy.json (examples/benchmarl_export.py)"}))

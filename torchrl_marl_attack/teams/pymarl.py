@@ -394,3 +394,34 @@ def main(argv=None) -> int:
           f"{'GRU' if src['recurrent'] else 'MLP'} agent, obs_last_action={src['obs_last_action']}, "
           f"obs_agent_id={src['obs_agent_id']}; use it as team={out}")
     return 0
+
+
+def _format_metadata(data: dict) -> dict:
+    """The pymarl form's task, from its data: StarCraft II's (``task: smacv2:<map>``) or the battle's map."""
+    task = data.get("task")
+    if isinstance(task, str) and task.startswith("smacv2:") and len(task) > 7:
+        return {"map": task, "task": {"name": task, "max_steps": None, "kwargs": {}}}
+    if task is not None:
+        raise ValueError(f"a pymarl team's task is 'smacv2:<map>' (StarCraft II) or none (the battle), got {task!r}")
+    map_name = data.get("map_name") or read_pymarl_config(data.get("config")).get("map_name")
+    if not map_name:
+        raise ValueError("a pymarl team needs the SMAC map it plays: map_name: 2s3z (or a config with "
+                         "env_args.map_name)")
+    from torchrl_marl_attack.envs.maps import get_map
+
+    get_map(map_name)  # an unknown map is refused here, naming the valid ones
+    return {"map": map_name}
+
+
+def _format_load(data: dict, device):
+    return load_pymarl_team(**{k: v for k, v in data.items() if k != "format"}, device=device)
+
+
+from torchrl_marl_attack.teams.resolve import TeamFormat, register_team_format  # noqa: E402 (resolve reads this module lazily)
+
+register_team_format(TeamFormat(
+    name="pymarl",
+    fields=("agent", "mixer", "config", "map_name", "obs_last_action", "obs_agent_id", "mixer_kind", "enemy_ai",
+            "task"),
+    required=("agent",), files=("agent", "mixer", "config"), metadata=_format_metadata, load=_format_load,
+    describe={"agent": "path/to/agent.th"}))

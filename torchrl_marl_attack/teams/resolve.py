@@ -43,18 +43,62 @@ from typing import Any
 
 import torch
 
+from torchrl_marl_attack.registry import Registry
 from torchrl_marl_attack.teams.protocol import TeamMismatchError, TeamProtocol
 
-__all__ = ["TeamSource", "team_source", "as_team", "read_team_card", "load_state_dict_file", "import_factory", "TEAM_FORMS"]
+__all__ = ["TeamSource", "team_source", "as_team", "read_team_card", "load_state_dict_file", "import_factory", "TEAM_FORMS",
+           "TeamFormat", "TEAM_FORMAT_REGISTRY", "register_team_format"]
 
 #: the forms of ``team=`` (see the module docstring)
 TEAM_FORMS = ("'pretrained:NAME'", "a .safetensors path", "a TeamProtocol", "a TensorDict policy module",
               "{factory, weights, task, ...}", "{format: pymarl, agent, mixer, config}",
               "{format: benchmarl, export}")
 
-#: the fields of the pymarl form (load_pymarl_team's arguments)
-_PYMARL_FIELDS = ("format", "agent", "mixer", "config", "map_name", "obs_last_action", "obs_agent_id", "mixer_kind",
-                  "enemy_ai", "label", "task")
+
+
+@dataclass(frozen=True)
+class TeamFormat:
+    """A format of another framework's team files, the ``{format: NAME, ...}`` form of ``team=``
+    (registered by :func:`register_team_format`; ``pymarl`` and ``benchmarl`` are this package's).
+
+    Attributes:
+        name: the ``format`` value.
+        fields: the fields its dict may have (besides ``format`` and ``label``).
+        required: the fields it must have.
+        files: the fields that name files: relative to a team card's folder, their contents digested.
+        metadata: ``data -> metadata``: the task it plays (``"map"``, ``"task"``), from the data alone; raises on
+            bad data before anything is built.
+        load: ``(data, device) -> team``: the team (a :class:`~torchrl_marl_attack.teams.TeamProtocol`), not yet
+            checked against an env.
+        describe: per field, what it holds (for the errors).
+    """
+
+    name: str
+    fields: tuple
+    required: tuple
+    files: tuple
+    metadata: Any
+    load: Any
+    describe: dict = field(default_factory=dict)
+
+    def digested(self, data: dict) -> list:
+        """The files of ``data`` whose contents identify the team (a file field may name a file or hold data)."""
+        return [data[k] for k in self.files if isinstance(data.get(k), str)]
+
+
+#: ``format`` -> :class:`TeamFormat` (the other frameworks' team files)
+TEAM_FORMAT_REGISTRY = Registry("team format")
+
+
+def register_team_format(fmt: TeamFormat, overwrite: bool = False) -> TeamFormat:
+    """Registers ``fmt``: ``team={format: fmt.name, ...}`` (a dict, a team card, a grid's team list) then reads it.
+
+        >>> "pymarl" in TEAM_FORMAT_REGISTRY and "benchmarl" in TEAM_FORMAT_REGISTRY
+        True
+    """
+    if not isinstance(fmt, TeamFormat):
+        raise TypeError(f"register a TeamFormat, got {type(fmt).__name__}")
+    return TEAM_FORMAT_REGISTRY.register(fmt.name, fmt, options={k: None for k in fmt.fields}, overwrite=overwrite)
 
 _DICT_FIELDS = ("factory", "weights", "kwargs", "task", "score_key", "mixer", "label", "group", "obs_key",
                 "mask_key")
@@ -174,21 +218,11 @@ class TeamSource:
             team = load_team(self.path, env=env, device=device)
             team.label = self.label
             return team
-        if self.form == "benchmarl":
-            from torchrl_marl_attack.teams.benchmarl import load_benchmarl_team
-
-            team = load_benchmarl_team(self.data["export"], label=self.label).to(device)
-            if env is not None:
-                team.check_env(env)
-            return team.freeze()
-        if self.form == "pymarl":
-            from torchrl_marl_attack.pretrained import check_compatible
-            from torchrl_marl_attack.teams.pymarl import load_pymarl_team
-
-            team = load_pymarl_team(**{k: v for k, v in self.data.items() if k != "format"}, device=device)
+        if self.form in TEAM_FORMAT_REGISTRY:
+            team = TEAM_FORMAT_REGISTRY.get(self.form).load(self.data, device)
             team.label = self.label
             if env is not None:
-                check_compatible(team.metadata, env, self.label)
+                team.check_env(env)
             return team.freeze()
         if self.form == "object":
             team = self.obj
@@ -215,17 +249,12 @@ class TeamSource:
             from torchrl_marl_attack.experiments.run import file_digest
 
             return file_digest(self.path)
-        if self.form == "benchmarl":
-            from torchrl_marl_attack.teams.benchmarl import read_benchmarl_export
-
-            export = read_benchmarl_export(self.data["export"])
-            return hashlib.sha256((_digest_file(export["path"]) + _digest_file(export["weights"])).encode()).hexdigest()
-        if self.form == "pymarl":
+        if self.form in TEAM_FORMAT_REGISTRY:
+            fmt = TEAM_FORMAT_REGISTRY.get(self.form)
             h = hashlib.sha256(repr(sorted((k, repr(v)) for k, v in self.data.items()
-                                           if k not in ("label", "agent", "mixer", "config"))).encode())
-            for ref in (self.data.get("agent"), self.data.get("mixer"), self.data.get("config")):
-                if isinstance(ref, str):
-                    h.update(_digest_file(ref).encode())
+                                           if k != "label" and k not in fmt.files)).encode())
+            for ref in fmt.digested(self.data):
+                h.update(_digest_file(ref).encode())
             return h.hexdigest()
         if self.form == "factory":
             h = hashlib.sha256(repr(sorted((k, repr(v)) for k, v in self.data.items() if k != "label")).encode())
@@ -258,8 +287,13 @@ def _build_from_dict(data: dict, device) -> TeamProtocol:
     for k in ("score_key", "obs_key", "mask_key"):
         if k in options and isinstance(options[k], list):
             options[k] = tuple(options[k])
-    return TorchRLTeam(module, mixer=mixer, task=data.get("task"), label=data.get("label") or data["factory"],
-                       **options)
+    task = data.get("task")
+    if isinstance(task, dict) and (task.get("kwargs") or {}).get("continuous_actions"):
+        from torchrl_marl_attack.teams.continuous import ContinuousTeam
+
+        return ContinuousTeam(module, task=task, label=data.get("label") or data["factory"],
+                              **{k: v for k, v in options.items() if k in ("group", "obs_key")})
+    return TorchRLTeam(module, mixer=mixer, task=task, label=data.get("label") or data["factory"], **options)
 
 
 def read_team_card(path) -> dict:
@@ -289,8 +323,8 @@ def read_team_card(path) -> dict:
     def local(ref):
         return ref if ref is None or os.path.isabs(str(ref)) else os.path.join(here, str(ref))
 
-    if data.get("format") in ("pymarl", "benchmarl"):  # its files, relative to the card
-        for k in ("agent", "mixer", "config", "export"):
+    if data.get("format") in TEAM_FORMAT_REGISTRY:  # its files, relative to the card
+        for k in TEAM_FORMAT_REGISTRY.get(data["format"]).files:
             if isinstance(data.get(k), str):
                 data[k] = local(data[k])
         data.setdefault("label", path)
@@ -361,7 +395,7 @@ def team_source(team, task=None) -> TeamSource:
         except ImportError:
             pass
         if "format" in data:
-            return _pymarl_source(data, task)
+            return _format_source(data, task)
         unknown = sorted(set(data) - set(_DICT_FIELDS))
         if unknown:
             raise ValueError(f"team has unknown field(s) {unknown}; valid: {list(_DICT_FIELDS)}")
@@ -379,55 +413,26 @@ def team_source(team, task=None) -> TeamSource:
     raise TypeError(f"team must be one of {list(TEAM_FORMS)}, got {type(team).__name__}")
 
 
-def _pymarl_source(data: dict, task) -> TeamSource:
-    """The pymarl form, checked as data (fields, files, map) before anything is built."""
-    from torchrl_marl_attack.teams.pymarl import read_pymarl_config
-
-    if data["format"] == "benchmarl":
-        return _benchmarl_source(data, task)
-    if data["format"] != "pymarl":
-        raise ValueError(f"team format {data['format']!r} is unknown; valid: ['pymarl', 'benchmarl'] (or no "
+def _format_source(data: dict, task) -> TeamSource:
+    """A registered team format's form, checked as data (fields, files, the task it plays) before anything is built."""
+    name = data["format"]
+    if name not in TEAM_FORMAT_REGISTRY:
+        raise ValueError(f"team format {name!r} is unknown; valid: {list(TEAM_FORMAT_REGISTRY.names())} (or no "
                          f"format: {{factory, weights, task}})")
-    unknown = sorted(set(data) - set(_PYMARL_FIELDS))
+    fmt = TEAM_FORMAT_REGISTRY.get(name)
+    unknown = sorted(set(data) - {"format", "label", *fmt.fields})
     if unknown:
-        raise ValueError(f"a pymarl team has unknown field(s) {unknown}; valid: {list(_PYMARL_FIELDS)}")
+        raise ValueError(f"a {name} team has unknown field(s) {unknown}; valid: {['format', 'label', *fmt.fields]}")
     if task is not None:
-        raise ValueError("task= is for a team given as a module; a pymarl team names its own (task: smacv2:<map>)")
-    if not data.get("agent"):
-        raise ValueError("a pymarl team needs agent: path/to/agent.th")
-    for k in ("agent", "mixer", "config"):
+        raise ValueError(f"task= is for a team given as a module; a {name} team names its own")
+    for k in fmt.required:
+        if not data.get(k):
+            raise ValueError(f"a {name} team needs {k}: {fmt.describe.get(k, '...')}")
+    for k in fmt.files:
         if isinstance(data.get(k), str) and not os.path.exists(data[k]):
-            raise FileNotFoundError(f"pymarl team {k} {data[k]!r} not found")
-    task = data.get("task")
-    map_name = data.get("map_name") or read_pymarl_config(data.get("config")).get("map_name")
-    if isinstance(task, str) and task.startswith("smacv2:"):
-        return TeamSource("pymarl", {"map": task, "task": {"name": task, "max_steps": None, "kwargs": {}}},
-                          label=data.get("label") or str(data["agent"]), data=data)
-    if task is not None:
-        raise ValueError(f"a pymarl team's task is 'smacv2:<map>' (StarCraft II) or none (the battle), got {task!r}")
-    if not map_name:
-        raise ValueError("a pymarl team needs the SMAC map it plays: map_name: 2s3z (or a config with "
-                         "env_args.map_name)")
-    from torchrl_marl_attack.envs.maps import get_map
-
-    get_map(map_name)  # an unknown map is refused here, naming the valid ones
-    return TeamSource("pymarl", {"map": map_name}, label=data.get("label") or str(data["agent"]), data=data)
-
-
-def _benchmarl_source(data: dict, task) -> TeamSource:
-    """The BenchMARL form, its export checked as data before anything is built."""
-    from torchrl_marl_attack.teams.benchmarl import read_benchmarl_export
-
-    unknown = sorted(set(data) - {"format", "export", "label"})
-    if unknown:
-        raise ValueError(f"a benchmarl team has unknown field(s) {unknown}; valid: ['format', 'export', 'label']")
-    if task is not None:
-        raise ValueError("task= is for a team given as a module; a BenchMARL export names its task")
-    if not data.get("export"):
-        raise ValueError("a benchmarl team needs export: path/to/policy.json (examples/benchmarl_export.py)")
-    export = read_benchmarl_export(data["export"])
-    return TeamSource("benchmarl", _task_of(export["task"]), label=data.get("label") or f"benchmarl:{data['export']}",
-                      data=data)
+            raise FileNotFoundError(f"{name} team {k} {data[k]!r} not found")
+    metadata = fmt.metadata(data)
+    return TeamSource(name, metadata, label=data.get("label") or f"{name}:{data[fmt.required[0]]}", data=data)
 
 
 def as_team(team, env=None, task=None, device="cpu") -> TeamProtocol:

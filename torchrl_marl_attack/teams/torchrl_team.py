@@ -316,7 +316,8 @@ class TorchRLTeam(TeamProtocol):
         n_actions = getattr(getattr(action_spec, "space", None), "n", None)
         if n_actions is None:
             raise TeamMismatchError(f"the env's action {(self.group, 'action')} is {type(action_spec).__name__}; "
-                                    f"a TorchRLTeam plays one discrete action per agent")
+                                    f"a TorchRLTeam plays one discrete action per agent (continuous actions: "
+                                    f"teams.ContinuousTeam)")
         for name, given, found in (("n_agents", self._n_agents, n_agents), ("n_actions", self._n_actions, n_actions)):
             if given is not None and given != found:
                 raise TeamMismatchError(f"the team has {name}={given}, the env {int(found)}")
