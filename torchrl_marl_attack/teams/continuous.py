@@ -40,7 +40,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import InitTracker
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_marl_attack.teams.protocol import GROUP, TeamMismatchError, TeamProtocol, state_fingerprint
+from torchrl_marl_attack.teams.protocol import GROUP, EnvSizedTeam, TeamMismatchError, state_fingerprint
 
 __all__ = ["ContinuousTeam"]
 
@@ -62,7 +62,7 @@ class _Deterministic(TensorDictModuleBase):
             return self.module(tensordict)
 
 
-class ContinuousTeam(TeamProtocol):
+class ContinuousTeam(EnvSizedTeam):
     """A TorchRL actor with continuous actions as a team (see the module docstring).
 
     Args:
@@ -98,25 +98,11 @@ class ContinuousTeam(TeamProtocol):
         self.label = label or f"torchrl:{type(module).__name__} (continuous)"
         self._policy = _Deterministic(module)
         self.low = self.high = None
-        self._n_agents = self._dim = None
-
-    # ---- sizes
-    @property
-    def n_agents(self) -> int:
-        if self._n_agents is None:
-            raise RuntimeError("the team's sizes are read from its env: call team.check_env(env) first")
-        return self._n_agents
 
     @property
     def action_dim(self) -> int:
-        if self._dim is None:
-            raise RuntimeError("the team's sizes are read from its env: call team.check_env(env) first")
-        return self._dim
-
-    @property
-    def n_actions(self) -> int:
-        """The action vector's size (there is no finite set of actions)."""
-        return self.action_dim
+        """The action vector's size (``n_actions``: there is no finite set of actions)."""
+        return self.n_actions
 
     continuous = True
 
@@ -124,8 +110,7 @@ class ContinuousTeam(TeamProtocol):
         return [m for m in (self.module, self.critic) if isinstance(m, torch.nn.Module)]
 
     def to(self, device):
-        for m in self.modules():
-            m.to(device)
+        super().to(device)
         if self.low is not None:
             self.low, self.high = self.low.to(device), self.high.to(device)
         return self
@@ -186,9 +171,9 @@ class ContinuousTeam(TeamProtocol):
             raise TeamMismatchError(f"the env's action {self.action_key} is {type(spec).__name__}; a ContinuousTeam "
                                     f"plays a box of actions (make the task with continuous_actions=True)")
         n_agents, dim = spec.shape[-2:]
-        self._n_agents, self._dim = int(n_agents), int(dim)
-        low = spec.space.low.reshape(-1, self._n_agents, self._dim)[0]
-        high = spec.space.high.reshape(-1, self._n_agents, self._dim)[0]
+        self._n_agents, self._n_actions = int(n_agents), int(dim)
+        low = spec.space.low.reshape(-1, self._n_agents, self._n_actions)[0]
+        high = spec.space.high.reshape(-1, self._n_agents, self._n_actions)[0]
         if not (torch.equal(low, low[:1].expand_as(low)) and torch.equal(high, high[:1].expand_as(high))):
             raise TeamMismatchError("the agents' action boxes differ; the continuous attacks need one box for all")
         self.low, self.high = low[0].clone(), high[0].clone()
@@ -200,9 +185,9 @@ class ContinuousTeam(TeamProtocol):
             except Exception as err:
                 raise TeamMismatchError(f"the module failed on the env's observations ({type(err).__name__}: {err})") from err
         action = out.get(self.action_key)
-        if tuple(action.shape[-2:]) != (self._n_agents, self._dim):
+        if tuple(action.shape[-2:]) != (self._n_agents, self._n_actions):
             raise TeamMismatchError(f"the module's {self.action_key} has shape {tuple(action.shape)}, the env's actions "
-                                    f"[batch, {self._n_agents}, {self._dim}]")
+                                    f"[batch, {self._n_agents}, {self._n_actions}]")
 
 
 def _crafters():

@@ -32,7 +32,7 @@ import hashlib
 import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
-__all__ = ["TeamProtocol", "TeamMismatchError", "GROUP", "OBS_KEY", "MASK_KEY", "ACTION_KEY", "SCORE_KEY",
+__all__ = ["TeamProtocol", "EnvSizedTeam", "TeamMismatchError", "GROUP", "OBS_KEY", "MASK_KEY", "ACTION_KEY", "SCORE_KEY",
            "CHOSEN_KEY", "state_fingerprint"]
 
 GROUP = "agents"
@@ -148,3 +148,30 @@ class TeamProtocol:
     def modules(self) -> list[torch.nn.Module]:
         """The team's torch modules (for :meth:`freeze` and ``.to``)."""
         return []
+
+
+class EnvSizedTeam(TeamProtocol):
+    """A team whose sizes are read from its env by :meth:`check_env` (``_n_agents``, ``_n_actions``): a module
+    given without them (:class:`~torchrl_marl_attack.teams.TorchRLTeam`, :class:`~torchrl_marl_attack.teams.ContinuousTeam`)."""
+
+    _n_agents: int | None = None
+    _n_actions: int | None = None
+
+    def _size(self, value):
+        if value is None:
+            raise RuntimeError("the team's sizes are read from its env: call team.check_env(env) first")
+        return value
+
+    @property
+    def n_agents(self) -> int:
+        return self._size(self._n_agents)
+
+    @property
+    def n_actions(self) -> int:
+        return self._size(self._n_actions)
+
+    def to(self, device):
+        """Every module of the team on ``device``; returns self."""
+        for m in self.modules():
+            m.to(device)
+        return self

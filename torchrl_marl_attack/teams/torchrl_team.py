@@ -46,8 +46,8 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import InitTracker, TensorDictPrimer
 from torchrl.modules import GRUModule, LSTMModule, QValueModule
 
-from torchrl_marl_attack.teams.protocol import (GROUP, TeamMismatchError,
-                                                TeamProtocol, state_fingerprint)
+from torchrl_marl_attack.teams.protocol import (GROUP, EnvSizedTeam, TeamMismatchError,
+                                                state_fingerprint)
 
 __all__ = ["TorchRLTeam", "score_part"]
 
@@ -87,7 +87,7 @@ def _rnn_modules(module: torch.nn.Module) -> list:
     return [m for m in module.modules() if isinstance(m, (GRUModule, LSTMModule))]
 
 
-class TorchRLTeam(TeamProtocol):
+class TorchRLTeam(EnvSizedTeam):
     """A TorchRL / tensordict policy module as a team (see the module docstring).
 
     Args:
@@ -160,19 +160,6 @@ class TorchRLTeam(TeamProtocol):
         return {"map": task["name"], "task": {"name": task["name"], "max_steps": task.get("max_steps"),
                                               "kwargs": dict(task.get("kwargs") or {})}}
 
-    # ---- sizes
-    @property
-    def n_agents(self) -> int:
-        if self._n_agents is None:
-            raise RuntimeError("the team's sizes are read from its env: call team.check_env(env) first")
-        return self._n_agents
-
-    @property
-    def n_actions(self) -> int:
-        if self._n_actions is None:
-            raise RuntimeError("the team's sizes are read from its env: call team.check_env(env) first")
-        return self._n_actions
-
     @property
     def recurrent(self) -> bool:
         return bool(self._rnns) or self._primers is not None
@@ -180,10 +167,6 @@ class TorchRLTeam(TeamProtocol):
     def modules(self) -> list[torch.nn.Module]:
         return [m for m in (self.module, self.mixer) if isinstance(m, torch.nn.Module)]
 
-    def to(self, device):
-        for m in self.modules():
-            m.to(device)
-        return self
 
     def fingerprint(self) -> str:
         return state_fingerprint(self.module, self.mixer if isinstance(self.mixer, torch.nn.Module) else None)
