@@ -23,7 +23,7 @@ from torchrl_marl_attack.attacks.continuous import evaluate_continuous_attack
 from torchrl_marl_attack.teams import team_source
 from torchrl_marl_attack.utils import atomic_write
 
-CAPS = (0.1, 0.25, 0.5, 1.0, 2.0)
+CAPS = (0.1, 0.5, 1.0, 2.0)
 DEFAULT_CAP = 1.0
 
 
@@ -36,18 +36,26 @@ def main(argv=None) -> int:
     parser.add_argument("--card", required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--pgd-steps", type=int, default=15, help="PGD steps per attacked step")
+    parser.add_argument("--queries", type=int, default=50, help="the query-only crafter's queries per attacked step")
+    parser.add_argument("--adversary", help="a learned adversary for victim 0 (train_continuous_adversary's file)")
     args = parser.parse_args(argv)
     team = team_source(args.card).load()
-    common = dict(episodes=args.episodes, seed=0, stream="report", victim=0)
+    common = dict(episodes=args.episodes, seed=0, stream="report", victim=0, steps=args.pgd_steps, queries=args.queries)
     cells = {
         "clean": dict(crafter=None),
         "direct control, random target": dict(target="random", crafter=None, direct=True),
         "direct control, opposite target": dict(target="opposite", crafter=None, direct=True),
         f"PGD (L1 {DEFAULT_CAP}), random target": dict(target="random", crafter="pgd", norm="l1", eps=DEFAULT_CAP),
         f"PGD (L1 {DEFAULT_CAP}), opposite target": dict(target="opposite", crafter="pgd", norm="l1", eps=DEFAULT_CAP),
-        f"query-only (L1 {DEFAULT_CAP}, 200 queries), opposite target": dict(target="opposite", crafter="query",
+        f"query-only (L1 {DEFAULT_CAP}, {args.queries} queries), opposite target": dict(target="opposite", crafter="query",
                                                                             norm="l1", eps=DEFAULT_CAP),
         "PGD (Linf 0.1), opposite target": dict(target="opposite", crafter="pgd", norm="linf", eps=0.1),
+        **({"direct control, learned adversary (TD3)": dict(target="learned", crafter=None, direct=True,
+                                                             adversary=args.adversary),
+            f"PGD (L1 {DEFAULT_CAP}), learned target (TD3)": dict(target="learned", crafter="pgd", norm="l1",
+                                                                   eps=DEFAULT_CAP, adversary=args.adversary)}
+           if args.adversary else {}),
         "PGD (L0 2 features), opposite target": dict(target="opposite", crafter="pgd", norm="l0", eps=2),
     }
     rows = {}
@@ -74,11 +82,14 @@ def main(argv=None) -> int:
         lines.append(f"| {name} | {s['mean_return']:.2f} ({lo:.2f}-{hi:.2f}) | {_fmt(s, 'action_deviation')} | "
                      f"{_fmt(s, 'target_distance')} | {_fmt(s, 'clean_target_distance')} | {_fmt(s, 'l1')} |")
     lines += ["", "Not run: the critic-worst target (MAPPO's critic is V(s), which reads no action; a team with a "
-              "Q(s, a) critic gives `ContinuousTeam(critic=...)` and `target=\"critic\"`); a learned adversary "
-              "for continuous actions (DDPG / TD3 style) is not built yet.", "",
+              "Q(s, a) critic gives `ContinuousTeam(critic=...)` and `target=\"critic\"`)."
+              + (" The learned adversary: `PYTHONPATH=. python -m torchrl_marl_attack.training.continuous_adversary "
+                 "--team runs/examples/mappo/team.yaml --out runs/continuous/td3_victim0.safetensors --steps 200000` "
+                 "(TD3, TorchRL's `TD3Loss`, on the `train` stream)." if args.adversary else ""), "",
               "The budget curve, opposite target: the victim's distance to it at each per-step L1 cap.", "",
               "| L1 cap | " + " | ".join(str(c) for c in CAPS) + " |", "|---|" + "---|" * len(CAPS)]
-    for crafter, label in (("pgd", "PGD (white-box)"), ("query", "query-only (200 queries)")):
+    for crafter, label in (("pgd", f"PGD (white-box, {args.pgd_steps} steps)"),
+                           ("query", f"query-only ({args.queries} queries)")):
         lines.append(f"| {label} | " + " | ".join(f"{curve[f'{crafter} {c}']['target_distance']:.3f}" for c in CAPS)
                      + " |")
     lines.append("| team return, PGD | " + " | ".join(f"{curve[f'pgd {c}']['mean_return']:.2f}" for c in CAPS) + " |")

@@ -103,3 +103,29 @@ def test_bad_continuous_input_is_refused_before_any_battle(team):
         evaluate_attack(AttackSpec("perturb", target="lw", crafter="djsma"), team, episodes=2)
     with pytest.raises(ValueError, match="eps=0"):
         craft_toward(lambda x, i: x[:, :2], torch.zeros(1, 3), torch.zeros(1, 2), torch.zeros(1, dtype=torch.long), eps=0)
+
+
+def test_a_learned_adversary_trains_and_drives_the_victim(tmp_path, team):
+    from torchrl_marl_attack.training.continuous_adversary import (load_continuous_adversary,
+                                                                   train_continuous_adversary)
+
+    path = tmp_path / "td3.safetensors"
+    trained = train_continuous_adversary(team, total_steps=640, num_envs=16, warmup=160, output=str(path),
+                                         progress=False, seed=3)
+    loaded = load_continuous_adversary(path)
+    x = torch.randn(5, trained.metadata["n_in"])
+    assert torch.equal(loaded.net(x), trained.net(x))
+    out = loaded.net(x)
+    assert ((out >= team.low) & (out <= team.high)).all()
+    direct = evaluate_continuous_attack(team, target="learned", crafter=None, direct=True, adversary=str(path),
+                                        episodes=4, seed=0)
+    assert direct["target_distance"] == 0 and direct["action_deviation"] > 0
+    lured = evaluate_continuous_attack(team, target="learned", crafter="pgd", norm="l1", eps=4.0, adversary=loaded,
+                                       episodes=4, seed=0, steps=12)
+    assert lured["target_distance"] < lured["clean_target_distance"]
+    with pytest.raises(ValueError, match="needs adversary="):
+        evaluate_continuous_attack(team, target="learned", episodes=2)
+    with pytest.raises(ValueError, match="trained for victim 0, not 1"):
+        evaluate_continuous_attack(team, target="learned", adversary=loaded, victim=1, episodes=2)
+    with pytest.raises(ValueError, match="continuous-action team"):
+        train_continuous_adversary(object(), total_steps=10)

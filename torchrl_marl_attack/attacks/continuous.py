@@ -6,8 +6,9 @@ with continuous actions the target is a vector in the action box and "lured" is 
 * **targets** (:data:`CONTINUOUS_TARGETS`): ``"random"`` (uniform in the box, per step),
   ``"opposite"`` (the clean action reflected through the box's centre, ``low + high - a``),
   ``"critic"`` (the worst action for the team by its ``Q(s, a)`` critic: projected gradient descent on
-  the victim's action from the clean one, the others' actions fixed), or a fixed vector (checked
-  inside the box);
+  the victim's action from the clean one, the others' actions fixed), ``"learned"`` (the action of a
+  learned adversary, :func:`~torchrl_marl_attack.training.continuous_adversary.train_continuous_adversary`:
+  the paper's OW with continuous actions), or a fixed vector (checked inside the box);
 * **crafters** (:data:`CONTINUOUS_CRAFTERS`): ``"pgd"``, white-box projected gradient descent on
   ``||a(x') - a*||^2`` through the victim's deterministic policy, under an L0 / L1 / Linf budget per
   step (L0: the ``eps`` features of the largest gradient, moved within the observation bounds; L1: steps
@@ -30,7 +31,7 @@ from torchrl.envs.utils import step_mdp
 __all__ = ["CONTINUOUS_TARGETS", "CONTINUOUS_CRAFTERS", "NORMS", "continuous_target", "craft_toward",
            "evaluate_continuous_attack"]
 
-CONTINUOUS_TARGETS = ("random", "opposite", "critic")
+CONTINUOUS_TARGETS = ("random", "opposite", "critic", "learned")
 CONTINUOUS_CRAFTERS = ("pgd", "query")
 NORMS = ("linf", "l1", "l0")
 
@@ -154,7 +155,8 @@ def craft_toward(a_fn, x0: torch.Tensor, target: torch.Tensor, index: torch.Tens
 
 
 def continuous_target(kind, clean: torch.Tensor, low: torch.Tensor, high: torch.Tensor, *, generator=None,
-                      team=None, tensordict=None, actions=None, victim: int = 0, steps: int = 20) -> torch.Tensor:
+                      team=None, tensordict=None, actions=None, victim: int = 0, steps: int = 20,
+                      adversary=None) -> torch.Tensor:
     """The target action [B, dim] for the victim's clean action ``clean`` [B, dim] (see the module docstring)."""
     if isinstance(kind, (list, tuple)) or isinstance(kind, torch.Tensor):
         target = torch.as_tensor(kind, dtype=clean.dtype, device=clean.device)
@@ -169,6 +171,8 @@ def continuous_target(kind, clean: torch.Tensor, low: torch.Tensor, high: torch.
         return low + u * (high - low)
     if kind == "opposite":
         return low + high - clean
+    if kind == "learned":
+        return adversary.act(tensordict, team.obs_key)
     if kind == "critic":
         a = clean.clone()
         lr = 0.1 * float((high - low).max())
@@ -188,10 +192,11 @@ def continuous_target(kind, clean: torch.Tensor, low: torch.Tensor, high: torch.
 def evaluate_continuous_attack(team, *, target="opposite", crafter: str | None = "pgd", norm: str = "l1",
                                eps: float = 1.0, victim: int = 0, episodes: int = 200, seed: int = 0,
                                stream: str | None = "report", steps: int = 30, queries: int = 200,
-                               direct: bool = False, device="cpu") -> dict:
+                               direct: bool = False, adversary=None, device="cpu") -> dict:
     """``team`` (a :class:`~torchrl_marl_attack.teams.ContinuousTeam`) over ``episodes`` battles of its task, the
     victim lured toward ``target`` by ``crafter`` (None: no attack, the clean cell) at ``norm`` budget ``eps`` per
-    step; ``direct=True``: the attacker sets the victim's action to the target (direct control). Returns the
+    step; ``direct=True``: the attacker sets the victim's action to the target (direct control); ``adversary``: the
+    learned adversary of ``target="learned"`` (a path or a ``ContinuousAdversary``). Returns the
     summary: ``mean_return`` (95% CI), ``action_deviation`` (mean L2 of the victim's action from its clean one),
     ``target_distance`` (mean L2 of the victim's action from the target) and ``clean_target_distance`` (of its
     clean action), the perturbation's mean ``l0`` / ``l1`` / ``linf``, and ``queries`` per step (query-only)."""
@@ -219,6 +224,15 @@ def evaluate_continuous_attack(team, *, target="opposite", crafter: str | None =
         continuous_target(target, torch.zeros(1, team.action_dim, device=low.device), low, high)
     if target == "critic" and team.critic is None:
         team.critic_value(None, None)  # the clear error
+    if target == "learned":
+        from torchrl_marl_attack.training.continuous_adversary import load_continuous_adversary
+
+        if adversary is None:
+            raise ValueError("target='learned' needs adversary=... (train_continuous_adversary's file)")
+        if not hasattr(adversary, "act"):
+            adversary = load_continuous_adversary(adversary, device=device)
+        if adversary.victim != victim:
+            raise ValueError(f"the adversary was trained for victim {adversary.victim}, not {victim}")
     # the attacker's own draws (random targets, query directions): a generator of its own, off the battles' seed
     gen = torch.Generator().manual_seed(((stream_seed(stream, seed) if stream else seed) + 1) % 2**63)
     from torchrl_marl_attack.envs.tasks import observation_bounds
@@ -239,7 +253,7 @@ def evaluate_continuous_attack(team, *, target="opposite", crafter: str | None =
         if crafter is not None or direct:
             a_clean = clean[:, victim]
             tgt = continuous_target(target, a_clean, low, high, generator=gen, team=team, tensordict=td,
-                                    actions=clean, victim=victim)
+                                    actions=clean, victim=victim, adversary=adversary)
             if direct:
                 a_v, x0 = tgt, None
             else:
