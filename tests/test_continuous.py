@@ -129,3 +129,27 @@ def test_a_learned_adversary_trains_and_drives_the_victim(tmp_path, team):
         evaluate_continuous_attack(team, target="learned", adversary=loaded, victim=1, episodes=2)
     with pytest.raises(ValueError, match="continuous-action team"):
         train_continuous_adversary(object(), total_steps=10)
+
+
+def test_the_train_adversary_recipe_trains_a_continuous_teams_adversary(tmp_path):
+    import yaml
+
+    from torchrl_marl_attack.experiments import compose_config
+    from torchrl_marl_attack.recipes import config_dir
+    from torchrl_marl_attack.training import train_adversary
+    from torchrl_marl_attack.training.continuous_adversary import load_continuous_adversary
+
+    (tmp_path / "team_factory.py").write_text(
+        "import sys\nsys.path.insert(0, %r)\nfrom test_continuous import _actor\n\ndef make():\n    return _actor()\n"
+        % str(__import__("pathlib").Path(__file__).parent))
+    torch.save(_actor().state_dict(), tmp_path / "policy.pt")
+    card = tmp_path / "team.yaml"
+    card.write_text(yaml.safe_dump({"factory": "team_factory.py:make", "weights": "policy.pt", "task": TASK}))
+    out = tmp_path / "adv"
+    train_adversary(compose_config(config_dir(), "train_adversary", [f"team={card}", "total_steps=320",
+                                                                      f"output_dir={out}"]))
+    assert load_continuous_adversary(out / "final.safetensors").metadata["total_steps"] >= 320
+    with pytest.raises(ValueError, match=r"\['lambda_'\] do not apply to a continuous-action team"):
+        train_adversary(compose_config(config_dir(), "train_adversary", [f"team={card}", "lambda_=0.02",
+                                                                          f"output_dir={tmp_path / 'no'}"]))
+    assert not (tmp_path / "no").exists()

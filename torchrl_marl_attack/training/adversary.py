@@ -156,6 +156,25 @@ def _expand_for_budget(network: torch.nn.Module, every_step: torch.nn.Module) ->
     network.load_state_dict(new)
 
 
+def _train_continuous(cfg: DictConfig, source, out: Path, device) -> dict:
+    """A continuous-action team's adversary: TD3 on the victim's action
+    (:func:`~torchrl_marl_attack.training.continuous_adversary.train_continuous_adversary`), written to
+    ``output_dir/final.safetensors``; the settings of the DQN adversaries that do not apply are refused by name."""
+    from torchrl_marl_attack.training.continuous_adversary import train_continuous_adversary
+
+    refused = {k: cfg.get(k) for k in ("victims", "defence", "init_from") if cfg.get(k)}
+    if cfg.get("lambda_"):
+        refused["lambda_"] = cfg.lambda_
+    if refused:
+        raise ValueError(f"{sorted(refused)} do not apply to a continuous-action team's adversary (TD3 on the "
+                         f"victim's action, direct control)")
+    team = source.load(device=device)
+    adversary = train_continuous_adversary(team, victim=int(cfg.victim), total_steps=int(cfg.total_steps),
+                                           seed=int(cfg.seed), output=str(out / "final.safetensors"), device=device)
+    print(f"done: {adversary.metadata['total_steps']} steps; {out / 'final.safetensors'}")
+    return {"team_return_last_episodes": adversary.metadata["team_return_last_episodes"]}
+
+
 def train_adversary(cfg: DictConfig) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(int(cfg.threads))
@@ -164,6 +183,8 @@ def train_adversary(cfg: DictConfig) -> dict:
     out = Path(cfg.output_dir)  # created by the first write: a refused setting leaves nothing behind
     source = team_source(cfg.team)  # any form of team= (a checkpoint, a team card of a TorchRL module, ...)
     team_meta = source.metadata
+    if ((team_meta.get("task") or {}).get("kwargs") or {}).get("continuous_actions"):
+        return _train_continuous(cfg, source, out, device)
     map_name = team_meta["map"]
     battle = team_meta.get("task") is None  # the combat battle; else the team's own task (VMAS, PettingZoo)
     enemy_ai = (cfg.enemy_ai or trained_enemy_ai(team_meta)) if battle else None

@@ -1,0 +1,51 @@
+"""An adaptive attack's strength over its training seeds: the defended team against several OWRs.
+
+    python tools/adaptive_owr_seeds.py --adversaries pretrained:owr_2s3z_quarantine \\
+        runs/owr_seeds/quarantine_seed7/chosen.safetensors runs/owr_seeds/quarantine_seed8/chosen.safetensors
+
+Each adversary trained by the shipped adaptive command (docs/guide/defences.md) with its own ``seed=``
+and chosen by ``select_checkpoint`` against the defended team. The cell: d-JSMA + OWR at a per-step L1
+cap of 30 against the shipped team behind the shipped defence (detector + quarantine), with the
+defences grid's d-JSMA settings (``recipes/config/defences.yaml``: its thetas, max_iter, on_failure),
+seed 123 of the ``report`` stream, 256 battles (``--episodes``), the same battles for each; then the
+worst case over the adversaries (the defence's figure). Cited by docs/guide/defences.md.
+"""
+
+import argparse
+
+from omegaconf import OmegaConf
+
+from torchrl_marl_attack.attacks import AttackSpec
+from torchrl_marl_attack.experiments import evaluate_attack
+from torchrl_marl_attack.recipes import config_dir
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--adversaries", nargs="+", required=True)
+    parser.add_argument("--episodes", type=int, default=256)
+    parser.add_argument("--seed", type=int, default=123)
+    parser.add_argument("--max-l1", type=float, default=30.0)
+    args = parser.parse_args()
+    defence = {"detector": "pretrained:detector_2s3z", "quarantine": True}
+    grid = OmegaConf.load(config_dir() / "defences.yaml")  # the one source of the defences grid's settings
+    options = {"thetas": list(grid.djsma_thetas), "max_iter": int(grid.max_iter), "on_failure": str(grid.on_failure),
+               "compile": bool(grid.compile), "max_l1": args.max_l1}
+    print(f"| adversary (d-JSMA + OWR, L1 <= {args.max_l1:g}, behind detector + quarantine; {args.episodes} battles, "
+          f"seed {args.seed} of the report stream) | team win (95% CI) | victim flagged |\n|---|---|---|")
+    results = []
+    for adversary in args.adversaries:
+        spec = AttackSpec("perturb", target="owr", crafter="djsma", adversary=adversary,
+                          crafter_options=options)
+        s = evaluate_attack(spec, "pretrained:qmix_2s3z", episodes=args.episodes, seed=args.seed, stream="report",
+                            defence=defence)
+        lo, hi = s["win_rate_ci95"]
+        results.append((s["win_rate"], adversary))
+        print(f"| {adversary} | {100 * s['win_rate']:.1f}% ({100 * lo:.1f}-{100 * hi:.1f}) | "
+              f"{100 * s.get('victim_flagged_rate', float('nan')):.1f}% |", flush=True)
+    worst = min(results)
+    print(f"| worst case over the {len(results)} seeds | {100 * worst[0]:.1f}% ({worst[1]}) | |")
+
+
+if __name__ == "__main__":
+    main()
