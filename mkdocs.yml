@@ -44,6 +44,7 @@ nav:
   - Results:
       - Leaderboard: results/leaderboard.md
       - Teams trained by TorchRL: results/torchrl-teams.md
+      - A continuous-action team: results/continuous-team.md
       - Speed: results/speed.md
   - Architecture: architecture.md
   - API reference: reference/api.md
