@@ -184,3 +184,40 @@ def test_a_target_registered_from_outside_runs_through_spec_and_evaluation():
         assert s["target"] == "second_best" and s["target_success_rate"] > 0.5
     finally:
         TARGET_REGISTRY.unregister("second_best")
+
+
+def test_a_task_family_registered_from_outside_runs_end_to_end(tmp_path):
+    """A family of one's own (here VMAS's navigation under another name, with its own defaults) is one function
+    and its registration; make_task_env, a team's task and the evaluation read it; unregistered, it is refused."""
+    from torchrl.envs import VmasEnv
+
+    from torchrl_marl_attack.attacks import AttackSpec
+    from torchrl_marl_attack.envs.tasks import (TASK_FAMILIES, TASK_FAMILY_REGISTRY, battle_seed, make_task_env,
+                                                register_task_family, wrap_marl_env)
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torchrl.modules import MLP, QValueModule
+
+    from torchrl_marl_attack.experiments import evaluate_attack
+    from torchrl_marl_attack.teams import TorchRLTeam
+
+    def toy(rest, *, name, num_envs, device, seed, stream, max_steps, **kwargs):
+        base = VmasEnv(rest, num_envs=num_envs, device=device, continuous_actions=False, categorical_actions=True,
+                       max_steps=max_steps or 7, seed=battle_seed(seed, stream), n_agents=2, **kwargs)
+        return wrap_marl_env(base, name, max_steps or 7)
+
+    register_task_family("toy", toy)
+    try:
+        assert "toy" in TASK_FAMILIES
+        env = make_task_env("toy:navigation", num_envs=3, seed=0)
+        assert env.task.name == "toy:navigation" and env.n_agents == 2 and env.task.episode_limit == 7
+        net = TensorDictModule(MLP(in_features=env.layout.size, out_features=env.n_actions, num_cells=[8]),
+                               in_keys=[("agents", "observation")], out_keys=[("agents", "action_value")])
+        policy = TensorDictSequential(net, QValueModule(action_space="categorical",
+                                                        action_value_key=("agents", "action_value")))
+        team = TorchRLTeam(policy, task={"name": "toy:navigation", "max_steps": 7, "kwargs": {}})
+        s = evaluate_attack(AttackSpec("perturb", target="lw", crafter="djsma"), team, episodes=3, seed=0)
+        assert s["episodes"] == 3 and s["mean_length"] <= 7
+    finally:
+        TASK_FAMILY_REGISTRY.unregister("toy")
+    with pytest.raises(ValueError, match="unknown task family 'toy'"):
+        make_task_env("toy:navigation")

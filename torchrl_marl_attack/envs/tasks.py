@@ -43,13 +43,13 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, SerialEnv, Transform, TransformedEnv
 
 from torchrl_marl_attack.envs.maps import MAPS
+from torchrl_marl_attack.registry import Registry, RegistryNames
 from torchrl_marl_attack.envs.torchrl_env import check_device, make_env
 from torchrl_marl_attack.seeding import check_stream, stream_seed
 
-__all__ = ["TaskInfo", "TaskEnv", "TeamView", "FlatLayout", "make_task_env", "TASK_FAMILIES", "observation_bounds"]
+__all__ = ["TaskInfo", "TaskEnv", "TeamView", "FlatLayout", "make_task_env", "TASK_FAMILIES", "TASK_FAMILY_REGISTRY",
+           "register_task_family", "wrap_marl_env", "battle_seed", "observation_bounds"]
 
-#: the families of :func:`make_task_env`, by the prefix of the name (a name without one is a combat map)
-TASK_FAMILIES = ("combat", "vmas", "pettingzoo", "smacv2")
 
 GROUP = "agents"
 
@@ -237,54 +237,94 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
     device = check_device(device)
-    if family == "combat":
-        if rest not in MAPS:
-            raise ValueError(f"unknown combat map {rest!r}; registered maps: {sorted(MAPS)}")
-        if max_steps is not None:
-            raise ValueError(f"max_steps does not apply to the combat map {rest!r} (its episode limit is the map's)")
-        return make_env(rest, num_envs=num_envs, device=device, seed=seed, stream=stream, **kwargs)
-    if family == "smacv2":
-        from torchrl_marl_attack.envs.smac import make_smacv2_env
+    return TASK_FAMILY_REGISTRY.get(family)(rest, name=name, num_envs=num_envs, device=device, seed=seed,
+                                            stream=stream, max_steps=max_steps, **kwargs)
 
-        if max_steps is not None:
-            raise ValueError(f"max_steps does not apply to {name!r} (SMAC's episode limit is the map's)")
-        return make_smacv2_env(rest, num_envs=num_envs, device=device, seed=_battle_seed(seed, stream), **kwargs)
-    if family == "vmas":
-        from vmas import scenarios as vmas_scenarios
 
-        if rest not in vmas_scenarios:
-            raise ValueError(f"unknown VMAS scenario {rest!r}; VMAS has {sorted(vmas_scenarios)}")
-    else:
-        try:
-            module = importlib.import_module(rest)
-        except ImportError as err:
-            raise ValueError(f"PettingZoo env module {rest!r} cannot be imported ({err}); name a module with "
-                             f"parallel_env, e.g. 'mpe2.simple_spread_v4' (pip install mpe2)") from None
-        if not hasattr(module, "parallel_env"):
-            raise ValueError(f"{rest!r} has no parallel_env; name a PettingZoo env module such as 'mpe2.simple_spread_v4'")
+def register_task_family(name: str, make, overwrite: bool = False):
+    """Registers a task family: ``make_task_env("<name>:<rest>", ...)`` then calls ``make(rest, name=, num_envs=,
+    device=, seed=, stream=, max_steps=, **kwargs)``, which returns the env in the team key layout (a TorchRL
+    multi-agent env of one group: :func:`wrap_marl_env` puts it there). ``seed`` / ``stream`` are the user's: a
+    family draws its generator seed with :func:`battle_seed`, never another stream's.
+
+        >>> sorted(TASK_FAMILIES)
+        ['combat', 'pettingzoo', 'smacv2', 'vmas']
+    """
+    if not callable(make):
+        raise TypeError(f"make must be callable, got {type(make).__name__}")
+    return TASK_FAMILY_REGISTRY.register(name, make, overwrite=overwrite)
+
+
+def battle_seed(seed, stream):
+    """The generator seed of the user's ``seed`` in ``stream`` for a task family (31 bits; ``stream=None``: the
+    raw seed); an unknown stream is refused."""
+    return _battle_seed(seed, stream)
+
+
+def _combat(rest, *, name, num_envs, device, seed, stream, max_steps, **kwargs):
+    if rest not in MAPS:
+        raise ValueError(f"unknown combat map {rest!r}; registered maps: {sorted(MAPS)}")
+    if max_steps is not None:
+        raise ValueError(f"max_steps does not apply to the combat map {rest!r} (its episode limit is the map's)")
+    return make_env(rest, num_envs=num_envs, device=device, seed=seed, stream=stream, **kwargs)
+
+
+def _smacv2(rest, *, name, num_envs, device, seed, stream, max_steps, **kwargs):
+    from torchrl_marl_attack.envs.smac import make_smacv2_env
+
+    if max_steps is not None:
+        raise ValueError(f"max_steps does not apply to {name!r} (SMAC's episode limit is the map's)")
+    return make_smacv2_env(rest, num_envs=num_envs, device=device, seed=_battle_seed(seed, stream), **kwargs)
+
+
+def _check_max_steps(name, max_steps):
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"task {name!r} needs max_steps, an integer >= 1 (the episode limit), got {max_steps!r}")
-    battle_seed = _battle_seed(seed, stream)  # an unknown stream is refused before anything is built
+
+
+def _vmas(rest, *, name, num_envs, device, seed, stream, max_steps, **kwargs):
+    from torchrl.envs import VmasEnv
+    from vmas import scenarios as vmas_scenarios
+
+    if rest not in vmas_scenarios:
+        raise ValueError(f"unknown VMAS scenario {rest!r}; VMAS has {sorted(vmas_scenarios)}")
+    _check_max_steps(name, max_steps)
+    seed = _battle_seed(seed, stream)  # an unknown stream is refused before anything is built
     continuous = bool(kwargs.pop("continuous_actions", False))
-    if continuous and family != "vmas":
+    base = VmasEnv(rest, num_envs=num_envs, device=device, continuous_actions=continuous,
+                   categorical_actions=not continuous, max_steps=max_steps, seed=seed, **kwargs)
+    return wrap_marl_env(base, name, max_steps, continuous=continuous)
+
+
+def _pettingzoo(rest, *, name, num_envs, device, seed, stream, max_steps, **kwargs):
+    from torchrl.envs import PettingZooWrapper
+    from torchrl.envs.utils import MarlGroupMapType
+
+    try:
+        module = importlib.import_module(rest)
+    except ImportError as err:
+        raise ValueError(f"PettingZoo env module {rest!r} cannot be imported ({err}); name a module with "
+                         f"parallel_env, e.g. 'mpe2.simple_spread_v4' (pip install mpe2)") from None
+    if not hasattr(module, "parallel_env"):
+        raise ValueError(f"{rest!r} has no parallel_env; name a PettingZoo env module such as 'mpe2.simple_spread_v4'")
+    _check_max_steps(name, max_steps)
+    seed = _battle_seed(seed, stream)
+    if kwargs.pop("continuous_actions", False):
         raise ValueError(f"continuous_actions=True: the continuous-action tasks are VMAS's; {name!r} is not one")
-    if family == "vmas":
-        from torchrl.envs import VmasEnv
 
-        base = VmasEnv(rest, num_envs=num_envs, device=device, continuous_actions=continuous,
-                       categorical_actions=not continuous, max_steps=max_steps, seed=battle_seed, **kwargs)
-    else:
-        from torchrl.envs import PettingZooWrapper
-        from torchrl.envs.utils import MarlGroupMapType
+    def one():
+        return PettingZooWrapper(module.parallel_env(max_cycles=max_steps, **kwargs), categorical_actions=True,
+                                 use_mask=False, device=device, group_map=MarlGroupMapType.ALL_IN_ONE_GROUP)
 
-        def one():
-            return PettingZooWrapper(module.parallel_env(max_cycles=max_steps, **kwargs),
-                                     categorical_actions=True, use_mask=False, device=device,
-                                     group_map=MarlGroupMapType.ALL_IN_ONE_GROUP)
+    base = SerialEnv(num_envs, one, device=device)
+    if seed is not None:
+        base.set_seed(seed)
+    return wrap_marl_env(base, name, max_steps)
 
-        base = SerialEnv(num_envs, one, device=device)
-        if battle_seed is not None:
-            base.set_seed(battle_seed)
+
+def wrap_marl_env(base: EnvBase, name: str, max_steps: int, continuous: bool = False) -> "TaskEnv":
+    """A TorchRL multi-agent env (one group ``"agents"``, discrete actions, or a box with ``continuous``) in the team
+    key layout (:class:`TeamView`), with its :class:`TaskInfo`: what a registered task family returns."""
     keys = base.observation_spec.keys(True)
     if (GROUP, "observation") not in keys:
         raise ValueError(f"task {name!r} has no ({GROUP!r}, 'observation'); its observation keys are "
@@ -311,6 +351,15 @@ def make_task_env(name: str, num_envs: int = 1, device="cpu", seed: int | None =
                     episode_limit=max_steps)
     view = TeamView(n_agents, n_actions, make_state=not has_state, make_mask=(GROUP, "action_mask") not in keys)
     return TaskEnv(base, view, task)
+
+
+
+
+TASK_FAMILY_REGISTRY = Registry("task family")
+for _name, _make in (("combat", _combat), ("vmas", _vmas), ("pettingzoo", _pettingzoo), ("smacv2", _smacv2)):
+    register_task_family(_name, _make)
+#: the registered task families (live: a family registered later is in it)
+TASK_FAMILIES = RegistryNames(TASK_FAMILY_REGISTRY)
 
 
 def observation_bounds(env) -> tuple[float, float]:
