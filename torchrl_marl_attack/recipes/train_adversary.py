@@ -1,8 +1,9 @@
-"""Train a learned target policy, OW (lambda_=0) or OWR (lambda_>0), against a frozen team.
+"""Train a learned target policy, OW (lambda_=0) or OWR (lambda_>0), against a frozen team (continuous actions: TD3).
 
     python recipes/train_adversary.py                        # OW against the shipped 2s3z team
     python recipes/train_adversary.py lambda_=0.1            # OWR
     python recipes/train_adversary.py team=outputs/train_team/2s3z_seed0/best.safetensors victim=1
+    python recipes/train_adversary.py team=runs/examples/mappo/team.yaml total_steps=200000   # a continuous team: TD3
 
 A Hydra front over :mod:`torchrl_marl_attack.training.adversary` (what it does, what it writes, its checks).
 """
