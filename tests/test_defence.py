@@ -43,7 +43,7 @@ def test_a_defence_is_checked_when_it_is_made():
                                          r"shipped: \['detector_2s3z'\]"):
         Defence(detector="pretrained:nope")
     with pytest.raises(ValueError, match=r"unknown defence key\(s\) \['threshold'\]; valid keys: "
-                                         r"\['detector', 'quarantine'\]"):
+                                         r"\['detector', 'quarantine', 'mitigation', 'mitigation_options'\]"):
         Defence.from_dict({"detector": "pretrained:detector_2s3z", "threshold": 3})
     with pytest.raises(ValueError, match="quarantine must be true or false, got 'yes'"):
         Defence(detector="pretrained:detector_2s3z", quarantine="yes")
@@ -182,3 +182,44 @@ def test_a_grid_without_a_defence_does_not_run_its_aware_cells_and_says_why(tmp_
         "aware": {"episodes": 4, "spec": {"threat": "direct", "target": "lw", "aware": {}}}}})
     results = run_grid(grid, TEAM, tmp_path / "grid", threads=1, progress=False)
     assert not results.summaries and "knows the team's detector" in next(iter(results.not_run.values()))
+
+
+def test_a_mitigation_registered_from_outside_runs_behind_the_detector(detectors):
+    """What a flag does is a registry: a mitigation of one's own (a flagged agent stops: action 1), built around the
+    detector, runs behind it in an evaluation; unregistered, the defence is refused when it is made."""
+    from tensordict.nn import TensorDictModuleBase
+
+    from torchrl_marl_attack.defences import MITIGATION_REGISTRY, MITIGATIONS, register_mitigation
+
+    class Idle(TensorDictModuleBase):
+        def __init__(self, detector, action: int = 1):
+            super().__init__()
+            self.detector, self.action = detector, action
+            self.in_keys, self.out_keys = detector.in_keys, [*detector.out_keys, detector.action_key]
+
+        def forward(self, tensordict):
+            tensordict = self.detector(tensordict)
+            flagged = tensordict.get(("detector", "flag"))
+            action = tensordict.get(self.detector.action_key)
+            legal = tensordict.get(("agents", "action_mask"))[..., self.action]  # a dead agent has no-op only
+            tensordict.set(self.detector.action_key, action.masked_fill(flagged & legal, self.action))
+            return tensordict
+
+    with pytest.raises(ValueError, match=r"unknown mitigation 'idle'; choose one of \['quarantine'\]"):
+        Defence(detector=detectors["always"], mitigation="idle")
+    register_mitigation("idle", {"action": 1})(Idle)
+    try:
+        assert list(MITIGATIONS) == ["quarantine", "idle"]
+        with pytest.raises(ValueError, match=r"mitigation option\(s\) \['speed'\] do not apply"):
+            Defence(detector=detectors["always"], mitigation="idle", mitigation_options={"speed": 1})
+        with pytest.raises(ValueError, match="a defence has one mitigation"):
+            Defence(detector=detectors["always"], quarantine=True, mitigation="idle")
+        defence = {"detector": detectors["always"], "mitigation": "idle"}
+        idle = evaluate_attack(AttackSpec("none"), TEAM, episodes=8, defence=defence)
+        clean = evaluate_attack(AttackSpec("none"), TEAM, episodes=8)
+        assert idle["flagged_rate"] == 1.0 and idle["defence"]["mitigation"] == "idle"
+        assert idle["win_rate"] < clean["win_rate"]  # a team whose every agent stands still does not win
+        assert Defence(detector="x.safetensors", mitigation="quarantine").to_dict() == \
+            {"detector": "x.safetensors", "quarantine": True}  # the shipped mitigation keeps its 0.5 form
+    finally:
+        MITIGATION_REGISTRY.unregister("idle")

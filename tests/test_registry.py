@@ -221,3 +221,82 @@ def test_a_task_family_registered_from_outside_runs_end_to_end(tmp_path):
         TASK_FAMILY_REGISTRY.unregister("toy")
     with pytest.raises(ValueError, match="unknown task family 'toy'"):
         make_task_env("toy:navigation")
+
+
+def test_an_access_mode_registered_from_outside_runs_through_spec_evaluation_and_grid(tmp_path):
+    """A mode of one's own: the victim's values seen through additive noise (a noisy oracle), gradients by autograd
+    on the noisy values; its option checked by the spec, its cells run by evaluate_attack and a grid."""
+    from torchrl_marl_attack.attacks.access import (ACCESS, ACCESS_OPTIONS, ACCESS_REGISTRY, AccessBinding,
+                                                    AccessMode, register_access)
+
+    class NoisyValues(AccessMode):
+        name, options = "noisy_values", {"sigma": 0.1}
+        calls = 0
+
+        @classmethod
+        def check_options(cls, options, given=None):
+            if not options["sigma"] >= 0:
+                raise ValueError(f"access option sigma must be >= 0, got {options['sigma']!r}")
+
+        def bind(self, team, env, victim, crafter, device):
+            def of(agent):
+                def victim_q(td):
+                    q_fn = team.q_function(td, agent)
+
+                    def noisy(x, index):
+                        NoisyValues.calls += 1
+                        q = q_fn(x, index)
+                        return q + self.config["sigma"] * torch.randn(q.shape, generator=torch.Generator().manual_seed(0))
+                    return noisy
+                return victim_q
+            return AccessBinding(of)
+
+    with pytest.raises(ValueError, match="unknown access 'noisy_values'"):
+        AttackSpec("perturb", target="lw", crafter="fgsm", access="noisy_values")
+    register_access(NoisyValues)
+    try:
+        assert "noisy_values" in ACCESS and ACCESS_OPTIONS["noisy_values"] == {"sigma": 0.1}
+        with pytest.raises(ValueError, match="access option sigma must be >= 0, got -1"):
+            AttackSpec("perturb", target="lw", crafter="fgsm", access="noisy_values", access_options={"sigma": -1})
+        spec = AttackSpec("perturb", target="lw", crafter="fgsm", access="noisy_values", access_options={"sigma": 0.5})
+        s = evaluate_attack(spec, "pretrained:qmix_2s3z", episodes=4, seed=0)
+        assert s["access"] == "noisy_values" and s["attacked_steps"] > 0 and NoisyValues.calls > 0
+        fields = {k: v for k, v in spec.to_dict().items() if k not in ("victim", "seed")}
+        grid = Grid.from_dict({"sections": {"noisy": {"episodes": 2, "spec": fields}}}, n_agents=5)
+        assert run_grid(grid, "pretrained:qmix_2s3z", tmp_path, progress=False).get("noisy")["access"] == "noisy_values"
+    finally:
+        ACCESS_REGISTRY.unregister("noisy_values")
+    assert "noisy_values" not in ACCESS
+
+
+def test_a_timing_registered_from_outside_runs_through_spec_and_evaluation():
+    """A rule of one's own (attack the first steps of each battle only), under the budget AttackTiming keeps."""
+    from torchrl_marl_attack.attacks.timing import TIMING_REGISTRY, TIMINGS, TimingRule, register_timing
+
+    class Opening(TimingRule):
+        name, options = "opening", {"fraction": None, "steps": 5}
+
+        @classmethod
+        def check_options(cls, options):
+            if "steps" in options and not (isinstance(options["steps"], int) and options["steps"] >= 1):
+                raise ValueError(f"timing option steps must be an integer >= 1, got {options['steps']!r}")
+
+        def want(self, tensordict, q, mask, steps):
+            return steps < self.config["steps"]
+
+    with pytest.raises(ValueError, match="unknown timing 'opening'"):
+        AttackSpec("direct", target="lw", timing="opening", timing_options={"fraction": 1.0})
+    register_timing(Opening)
+    try:
+        assert "opening" in TIMINGS
+        with pytest.raises(ValueError, match="timing option steps must be an integer >= 1, got 0"):
+            AttackSpec("direct", target="lw", timing="opening", timing_options={"fraction": 1.0, "steps": 0})
+        with pytest.raises(ValueError, match=r"timing 'opening' needs \['fraction'\]"):
+            AttackSpec("direct", target="lw", timing="opening")
+        spec = AttackSpec("direct", target="lw", timing="opening", timing_options={"fraction": 1.0, "steps": 3})
+        s = evaluate_attack(spec, "pretrained:qmix_2s3z", episodes=8, seed=0)
+        # at most 3 attacked steps per battle (the rule), of battles of about 100 steps
+        assert s["timing"] == "opening" and 0 < s["attacked_step_fraction"] * s["mean_length"] <= 3 + 1e-6
+    finally:
+        TIMING_REGISTRY.unregister("opening")
+    assert "opening" not in TIMINGS

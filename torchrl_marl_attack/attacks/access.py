@@ -33,26 +33,29 @@ two weighted Jacobian rows (JSMA's alpha and beta) for a GRU victim in a running
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, Mapping
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["ACCESS", "ACCESS_OPTIONS", "QueryOracle", "QueryAccess", "SurrogateTracker", "check_access_options",
-           "load_surrogate", "SURROGATE_HIDDEN_KEY"]
+from torchrl_marl_attack.registry import Registry, RegistryNames, RegistryOptions
 
-#: The attacker's access to the victim's network (see the module docstring).
-ACCESS = ("white_box", "queries", "transfer")
+__all__ = ["ACCESS", "ACCESS_OPTIONS", "ACCESS_REGISTRY", "AccessMode", "AccessBinding", "register_access",
+           "access_mode", "QueryOracle", "QueryAccess", "SurrogateTracker", "check_access_options", "load_surrogate",
+           "SURROGATE_HIDDEN_KEY"]
+
+#: The access modes by name (:func:`register_access`): each :class:`AccessMode` subclass declares its ``name`` and
+#: its ``options`` with their defaults, the one source of both for ``AttackSpec``, the builder and the docs.
+ACCESS_REGISTRY = Registry("access")
+
+#: The attacker's access to the victim's network (see the module docstring), live: a mode registered later is in it.
+ACCESS = RegistryNames(ACCESS_REGISTRY)
 
 #: The options of each access, with their defaults (``transfer`` needs ``surrogate``: a team
-#: checkpoint path or ``pretrained:NAME``).
-ACCESS_OPTIONS = {
-    "white_box": {},
-    "queries": {"estimator": "spsa", "directions": 8, "coordinates": None, "difference": "forward",
-                "fd_step": 0.01, "max_queries": None, "reuse": 1, "seed": 0},
-    "transfer": {"surrogate": None},
-}
+#: checkpoint path or ``pretrained:NAME``), read from the registered classes.
+ACCESS_OPTIONS = RegistryOptions(ACCESS_REGISTRY)
 
 ESTIMATORS = ("zoo", "spsa")
 DIFFERENCES = ("central", "forward")
@@ -69,7 +72,8 @@ def _positive_int_or_none(name, value):
 
 
 def check_access_options(access: str, options: Mapping | None) -> dict:
-    """``options`` of ``access`` over the defaults of :data:`ACCESS_OPTIONS`, every value checked.
+    """``options`` of ``access`` over the defaults of :data:`ACCESS_OPTIONS`, every value checked
+    (by the mode's :meth:`AccessMode.check_options`).
 
     An option given as None takes its default; an option ``access`` does not take is refused,
     naming the ones it takes.
@@ -85,7 +89,7 @@ def check_access_options(access: str, options: Mapping | None) -> dict:
         ...
         ValueError: access option 'directions' does not apply to access 'white_box' (an option of ['queries']); it takes []
     """
-    if access not in ACCESS:
+    if access not in ACCESS_REGISTRY:
         raise ValueError(f"unknown access {access!r}; choose one of {list(ACCESS)}")
     options = dict(options or {})
     takes = ACCESS_OPTIONS[access]
@@ -96,30 +100,7 @@ def check_access_options(access: str, options: Mapping | None) -> dict:
             raise ValueError(f"access option {key!r} does not apply to access {access!r}{hint}; "
                              f"it takes {sorted(takes)}")
     out = {**takes, **{k: v for k, v in options.items() if v is not None}}
-    if access == "queries":
-        if out["estimator"] not in ESTIMATORS:
-            raise ValueError(f"unknown estimator {out['estimator']!r}; choose one of {list(ESTIMATORS)}")
-        if out["difference"] not in DIFFERENCES:
-            raise ValueError(f"unknown difference {out['difference']!r}; choose one of {list(DIFFERENCES)}")
-        _positive_int_or_none("directions", out["directions"])
-        _positive_int_or_none("coordinates", out["coordinates"])
-        _positive_int_or_none("max_queries", out["max_queries"])
-        if _positive_int_or_none("reuse", out["reuse"]) is None:
-            raise ValueError("access option reuse must be an integer >= 1")
-        if out["estimator"] == "zoo" and options.get("directions") is not None:
-            raise ValueError("access option 'directions' is for estimator 'spsa'; zoo takes 'coordinates'")
-        if out["estimator"] == "spsa" and out["coordinates"] is not None:
-            raise ValueError("access option 'coordinates' is for estimator 'zoo'; spsa takes 'directions'")
-        step = out["fd_step"]
-        if isinstance(step, bool) or not isinstance(step, (int, float)) or not step > 0:
-            raise ValueError(f"access option fd_step must be a number > 0, got {step!r}")
-        if isinstance(out["seed"], bool) or not isinstance(out["seed"], int):
-            raise ValueError(f"access option seed must be an integer, got {out['seed']!r}")
-    if access == "transfer":
-        surrogate = out["surrogate"]
-        if not isinstance(surrogate, str) or not surrogate.strip():
-            raise ValueError(f"access 'transfer' needs surrogate=<a team .safetensors path or pretrained:NAME>, "
-                             f"got {surrogate!r}")
+    ACCESS_REGISTRY.get(access).check_options(out, given=options)
     return out
 
 
@@ -369,3 +350,181 @@ class SurrogateTracker(TensorDictModuleBase):
         view = self.qnet(self._view(tensordict))
         tensordict.set(("next", *SURROGATE_HIDDEN_KEY), view.get(("next", "agents", "rnn_hidden")))
         return tensordict
+
+
+@dataclass
+class AccessBinding:
+    """What an :class:`AccessMode` gives the attacked policy of one battle batch: ``victim_q(agent)``, the
+    ``victim_q(tensordict) -> q_fn`` factory a crafter reads agent ``agent`` through, and the ``modules`` that run
+    after the team has acted (a surrogate's state tracker; empty for most modes)."""
+
+    victim_q: Callable[[int], Callable]
+    modules: tuple = ()
+
+
+def register_access(cls=None, *, overwrite: bool = False):
+    """Registers an :class:`AccessMode` subclass under its ``name`` with its ``options`` (name -> default). Use as a
+    decorator; then ``AttackSpec(access=<name>, access_options={...})``, grids and the recipes take it.
+
+        >>> @register_access
+        ... class Delayed(AccessMode):
+        ...     "The white box of the victim, as a stand-in for a mode of one's own."
+        ...     name, options = "delayed_white_box", {}
+        ...     def bind(self, team, env, victim, crafter, device):
+        ...         return AccessBinding(lambda agent: (lambda td: team.q_function(td, agent)))
+        >>> "delayed_white_box" in ACCESS
+        True
+        >>> ACCESS_REGISTRY.unregister("delayed_white_box")
+    """
+
+    def add(c):
+        if not (isinstance(c, type) and issubclass(c, AccessMode)):
+            raise TypeError(f"register_access takes an AccessMode subclass, got {c!r}")
+        if not isinstance(getattr(c, "name", None), str) or not isinstance(getattr(c, "options", None), dict):
+            raise TypeError(f"{c.__name__} must declare name (a str) and options (a dict of defaults) as class "
+                            f"attributes")
+        return ACCESS_REGISTRY.register(c.name, c, c.options, overwrite=overwrite)
+
+    return add if cls is None else add(cls)
+
+
+def access_mode(name: str, options: Mapping | None = None) -> "AccessMode":
+    """The registered access ``name`` built with ``options`` (checked, defaults filled in).
+
+        >>> access_mode("queries", {"directions": 4}).config["directions"]
+        4
+    """
+    return ACCESS_REGISTRY.get(name)(**check_access_options(name, options))
+
+
+class AccessMode:
+    """One way the attacker may read the victim's network (step 2's threat model): an extension point.
+
+    A subclass declares ``name`` and ``options`` (its options with their defaults) as class attributes, checks the
+    values in :meth:`check_options`, and in :meth:`bind` gives the crafters the victim's Q-function (an
+    :class:`AccessBinding`). :meth:`check_team` and :meth:`check_env` refuse, before any battle, a team or env it
+    cannot serve; :meth:`checkpoints` names the files its cells depend on (their digests enter a grid cell's
+    signature, so a retrained file reruns them).
+
+    Args:
+        **config: the options, already checked (:func:`access_mode` builds one from a spec's options).
+    """
+
+    name: str = ""
+    options: dict = {}
+
+    def __init__(self, **config):
+        self.config = dict(config)
+
+    @classmethod
+    def check_options(cls, options: dict, given: Mapping | None = None) -> None:
+        """Raises ValueError naming a bad value of ``options`` (the defaults filled in; ``given``: as the user gave
+        them)."""
+
+    def check_team(self, team, crafter: str | None = None) -> None:
+        """Raises :class:`~torchrl_marl_attack.teams.TeamMismatchError` for a team this access cannot read (for
+        ``crafter``, the spec's crafter name)."""
+
+    def check_env(self, team, env) -> None:
+        """Raises for a team / env this access cannot serve (files loaded with ``env``); before any battle."""
+
+    def checkpoints(self) -> dict:
+        """``{name: path}`` of the files the attack reads besides the team and the adversary."""
+        return {}
+
+    def bind(self, team, env, victim: int, crafter, device) -> AccessBinding:
+        """The victims' Q-functions as the crafter may read them, for battles in ``env``."""
+        raise NotImplementedError
+
+
+def _white_box(team, agent: int):
+    return lambda td: team.q_function(td, agent)
+
+
+@register_access
+class WhiteBoxAccess(AccessMode):
+    """``white_box`` (the paper's): the victim's own network, with its analytic Jacobian (or autograd)."""
+
+    name, options = "white_box", {}
+
+    def check_team(self, team, crafter: str | None = None) -> None:
+        from torchrl_marl_attack.teams.protocol import TeamMismatchError
+
+        if not team.differentiable:
+            raise TeamMismatchError(f"white-box {crafter or 'crafting'!r} needs the gradient of team {team.label!r}'s scores, and its "
+                                    f"module is not differentiable in the observation; use access='queries' (values "
+                                    f"only) or a differentiable module")
+
+    def bind(self, team, env, victim: int, crafter, device) -> AccessBinding:
+        return AccessBinding(lambda agent: _white_box(team, agent))
+
+
+@register_access
+class QueriesAccess(AccessMode):
+    """``queries``: the victim's values only, behind a :class:`QueryAccess` (queries counted, gradients estimated)."""
+
+    name = "queries"
+    options = {"estimator": "spsa", "directions": 8, "coordinates": None, "difference": "forward",
+               "fd_step": 0.01, "max_queries": None, "reuse": 1, "seed": 0}
+
+    @classmethod
+    def check_options(cls, options: dict, given: Mapping | None = None) -> None:
+        out, given = options, dict(given or {})
+        if out["estimator"] not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {out['estimator']!r}; choose one of {list(ESTIMATORS)}")
+        if out["difference"] not in DIFFERENCES:
+            raise ValueError(f"unknown difference {out['difference']!r}; choose one of {list(DIFFERENCES)}")
+        _positive_int_or_none("directions", out["directions"])
+        _positive_int_or_none("coordinates", out["coordinates"])
+        _positive_int_or_none("max_queries", out["max_queries"])
+        if _positive_int_or_none("reuse", out["reuse"]) is None:
+            raise ValueError("access option reuse must be an integer >= 1")
+        if out["estimator"] == "zoo" and given.get("directions") is not None:
+            raise ValueError("access option 'directions' is for estimator 'spsa'; zoo takes 'coordinates'")
+        if out["estimator"] == "spsa" and out["coordinates"] is not None:
+            raise ValueError("access option 'coordinates' is for estimator 'zoo'; spsa takes 'directions'")
+        step = out["fd_step"]
+        if isinstance(step, bool) or not isinstance(step, (int, float)) or not step > 0:
+            raise ValueError(f"access option fd_step must be a number > 0, got {step!r}")
+        if isinstance(out["seed"], bool) or not isinstance(out["seed"], int):
+            raise ValueError(f"access option seed must be an integer, got {out['seed']!r}")
+
+    def bind(self, team, env, victim: int, crafter, device) -> AccessBinding:
+        return AccessBinding(lambda agent: QueryAccess(_white_box(team, agent), feature_mask=crafter.feature_mask,
+                                                       **self.config))
+
+
+@register_access
+class TransferAccess(AccessMode):
+    """``transfer``: the crafter works on a surrogate replica of the team (:func:`load_surrogate`), whose recurrent
+    state a :class:`SurrogateTracker` carries on what the victims saw; the result goes to the real victim."""
+
+    name, options = "transfer", {"surrogate": None}
+
+    @classmethod
+    def check_options(cls, options: dict, given: Mapping | None = None) -> None:
+        surrogate = options["surrogate"]
+        if not isinstance(surrogate, str) or not surrogate.strip():
+            raise ValueError(f"access 'transfer' needs surrogate=<a team .safetensors path or pretrained:NAME>, "
+                             f"got {surrogate!r}")
+
+    def check_team(self, team, crafter: str | None = None) -> None:
+        from torchrl_marl_attack.teams.protocol import TeamMismatchError
+
+        if not hasattr(team, "qnet"):
+            raise TeamMismatchError(f"access='transfer' needs a surrogate replica of the team's network; team "
+                                    f"{team.label!r} is not one of this project's checkpoints, for which only "
+                                    f"white_box and queries are available")
+
+    def check_env(self, team, env) -> None:
+        load_surrogate(self.config["surrogate"], team, env)
+
+    def checkpoints(self) -> dict:
+        from torchrl_marl_attack.pretrained import resolve_team_path
+
+        return {"surrogate": resolve_team_path(self.config["surrogate"])}
+
+    def bind(self, team, env, victim: int, crafter, device) -> AccessBinding:
+        surrogate = load_surrogate(self.config["surrogate"], team, env, device=device)
+        tracker = SurrogateTracker(surrogate.qnet, victim)
+        return AccessBinding(tracker.q_of, (tracker,))

@@ -4,17 +4,16 @@ from __future__ import annotations
 
 from tensordict.nn import TensorDictSequential
 
-from torchrl_marl_attack.attacks.access import QueryAccess, SurrogateTracker, load_surrogate
+from torchrl_marl_attack.attacks.access import access_mode
 from torchrl_marl_attack.attacks.observation import ObservationAttack
 from torchrl_marl_attack.attacks.several import (JointLearnedTarget, JointQMixWorst, JointTargetView,
                                                  SeveralVictimsAttack, SeveralVictimsOutcome)
 from torchrl_marl_attack.attacks.targets import DirectControl
-from torchrl_marl_attack.attacks.timing import AttackTiming, BudgetDecision, BudgetedLearnedTarget, check_learned_budget
+from torchrl_marl_attack.attacks.timing import TIMING_REGISTRY, AttackTiming, BudgetDecision, BudgetedLearnedTarget, check_learned_budget
 from torchrl_marl_attack.attacks.factory import make_crafter, make_direct_control_policy, make_target_policy
 from torchrl_marl_attack.attacks.observation import make_observation_attack_policy
 from torchrl_marl_attack.attacks.spec import LEARNED_TARGETS, AttackSpec, check_victim
 from torchrl_marl_attack.envs.tasks import observation_bounds
-from torchrl_marl_attack.teams.protocol import TeamMismatchError
 from torchrl_marl_attack.pretrained import (
     PRETRAINED_ADVERSARIES,
     adversary_budget,
@@ -129,7 +128,8 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
         timed = _budgeted_target(spec, env, victim, device)
         if spec.threat == "direct":
             return TensorDictSequential(team_policy, timed, DirectControl(victim)).to(device)
-        return make_observation_attack_policy(team_policy, timed, crafter, _victim_q(spec, team, victim, crafter)
+        return make_observation_attack_policy(team_policy, timed, crafter,
+                                              _victim_q(spec, team, env, victim, crafter, device)
                                               ).to(device)
     victims = spec.victims or [victim]
     for v in victims:
@@ -149,27 +149,19 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
 
         targets = [DetectorAwareTarget(targets[0], detector, **spec.aware)]
     team_policy = team.policy()
-    timing = None if spec.timing == "every" else AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
+    timing = AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options) \
+        if TIMING_REGISTRY.get(spec.timing).scheduled else None
     first = (team_policy,) if timing is None else (team_policy, timing)
     first = first if joint is None else (*first, joint)
     if spec.threat == "direct":
         if timing is None and len(victims) == 1:
             return make_direct_control_policy(team, targets[0])
-        if spec.timing == "advantage":  # it reads the target's choice and values (one victim: AttackSpec)
+        if timing is not None and timing.rule.after_target:  # e.g. advantage: it reads the target (one victim)
             return TensorDictSequential(team_policy, targets[0], timing, DirectControl(victim)).to(device)
         pairs = [m for t in targets for m in (t, DirectControl(t.victim))]
         return TensorDictSequential(*first, *pairs).to(device)
-    tracker = None
-    if spec.access == "transfer":  # the crafter works on the surrogate, whose state follows what the victims saw
-        surrogate = load_surrogate(spec.access_options["surrogate"], team, env, device=device)
-        tracker = SurrogateTracker(surrogate.qnet, victim)
-
-    def victim_q(v):
-        if tracker is not None:
-            return tracker.q_of(v)
-        return _victim_q(spec, team, v, crafter)
-
-    after = () if tracker is None else (tracker,)
+    binding = access_mode(spec.access, spec.access_options).bind(team, env, victim, crafter, device)
+    victim_q, after = binding.victim_q, tuple(binding.modules)
     if len(victims) == 1:  # without timing: the 0.5 composition, module for module
         attack = make_observation_attack_policy(team_policy, targets[0], crafter, victim_q(victim), timing=timing)
         return (TensorDictSequential(attack, *after) if after else attack).to(device)
@@ -178,25 +170,16 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
 
 
 def check_team_access(spec: AttackSpec, team) -> None:
-    """Refuses, by name, an observation attack the team cannot be given: white-box crafting on scores that do not
+    """Refuses, by name, an observation attack the team cannot be given (the access mode's
+    :meth:`~torchrl_marl_attack.attacks.access.AccessMode.check_team`): white-box crafting on scores that do not
     depend differentiably on the observation, a transfer attack on a team that is not one of this project's
     checkpoints (its surrogate must be a replica of the same network)."""
-    if spec.access == "white_box" and not team.differentiable:
-        raise TeamMismatchError(f"white-box {spec.crafter!r} needs the gradient of team {team.label!r}'s scores, and "
-                                f"its module is not differentiable in the observation; use access='queries' (values "
-                                f"only) or a differentiable module")
-    if spec.access == "transfer" and not hasattr(team, "qnet"):
-        raise TeamMismatchError(f"access='transfer' needs a surrogate replica of the team's network; team "
-                                f"{team.label!r} is not one of this project's checkpoints, for which only white_box "
-                                f"and queries are available")
+    access_mode(spec.access, spec.access_options).check_team(team, crafter=spec.crafter)
 
 
-def _victim_q(spec: AttackSpec, team, victim: int, crafter):
-    """The victim's Q-function as the crafter may read it: the white box, or query-only access to it."""
-    white_box = lambda td: team.q_function(td, victim)  # noqa: E731
-    if spec.access == "queries":
-        return QueryAccess(white_box, feature_mask=crafter.feature_mask, **spec.access_options)
-    return white_box
+def _victim_q(spec: AttackSpec, team, env, victim: int, crafter, device):
+    """The victim's Q-function as the crafter may read it, through ``spec.access``'s mode."""
+    return access_mode(spec.access, spec.access_options).bind(team, env, victim, crafter, device).victim_q(victim)
 
 
 def _budgeted_target(spec: AttackSpec, env, victim: int, device) -> TensorDictSequential:

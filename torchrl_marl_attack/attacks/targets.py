@@ -32,14 +32,8 @@ from torchrl_marl_attack.modules.heuristic import sample_legal
 __all__ = ["TargetPolicy", "RandomTarget", "LocalWorstTarget", "QMixWorstTarget", "LearnedTarget", "DirectControl",
            "TARGET_KEY", "VICTIM_MASK_KEY", "ADVERSARY_VALUE_KEY"]
 
-TARGET_KEY = ("attack", "target_action")
-VICTIM_MASK_KEY = ("attack", "victim_action_mask")
-#: a learned target's Q-values for the victim's actions (higher: worse for the team), read by the learned timing
-ADVERSARY_VALUE_KEY = ("attack", "adversary_value")
-MASK_KEY = ("agents", "action_mask")
-VALUE_KEY = ("agents", "action_value")
-CHOSEN_KEY = ("agents", "chosen_action_value")
-ACTION_KEY = ("agents", "action")
+from torchrl_marl_attack.keys import (ACTION_KEY, ADVERSARY_VALUE_KEY, CHOSEN_KEY, MASK_KEY,
+                                      TARGET_KEY, VALUE_KEY, VICTIM_MASK_KEY)
 
 
 def _check_victim(victim: int, n_agents: int | None) -> int:

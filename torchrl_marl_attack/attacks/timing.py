@@ -45,26 +45,26 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_marl_attack.attacks.targets import ADVERSARY_VALUE_KEY, TARGET_KEY
+from torchrl_marl_attack.registry import Registry, RegistryNames, RegistryOptions
 
-__all__ = ["TIMINGS", "TIMING_OPTIONS", "LEARNED_TIMINGS", "AttackTiming", "BudgetedLearnedTarget", "BudgetDecision",
-           "budget_features", "budget_action_mask", "check_timing_options", "check_learned_budget", "preference_gap",
-           "adversary_advantage", "SCHEDULED_KEY", "TIMED_ACTION_KEY", "TIMED_MASK_KEY", "BUDGET_KEY"]
+__all__ = ["TIMINGS", "TIMING_OPTIONS", "LEARNED_TIMINGS", "TIMING_REGISTRY", "TimingRule", "register_timing",
+           "AttackTiming", "BudgetedLearnedTarget", "BudgetDecision", "budget_features", "budget_action_mask",
+           "check_timing_options", "check_learned_budget", "preference_gap", "adversary_advantage", "SCHEDULED_KEY",
+           "TIMED_ACTION_KEY", "TIMED_MASK_KEY", "BUDGET_KEY"]
+
+#: The timings by name (:func:`register_timing`): each :class:`TimingRule` subclass declares its ``name`` and
+#: ``options`` (None: required), the one source for ``AttackSpec``, :class:`AttackTiming` and the docs.
+TIMING_REGISTRY = Registry("timing")
 
 #: ``every``: the paper's attacker (every step); ``gap``: the strategically-timed rule; ``advantage``: the
 #: every-step adversary's values decide; ``learned``: an adversary trained under the budget decides;
-#: ``random``: their baseline.
-TIMINGS = ("every", "gap", "advantage", "learned", "random")
+#: ``random``: their baseline; and any timing registered later (live).
+TIMINGS = RegistryNames(TIMING_REGISTRY)
 
-#: each timing's options with their defaults (None: required)
-TIMING_OPTIONS = {"every": {}, "gap": {"fraction": None, "threshold": None},
-                  "advantage": {"fraction": None, "threshold": None}, "learned": {"fraction": None},
-                  "random": {"fraction": None}}
+#: each timing's options with their defaults (None: required), read from the registered classes
+TIMING_OPTIONS = RegistryOptions(TIMING_REGISTRY)
 
-#: the timings that read a learned target's Q-values (``ADVERSARY_VALUE_KEY``), so need OW / OWR; ``learned``
-#: needs one trained under the budget (:class:`BudgetedLearnedTarget`)
-LEARNED_TIMINGS = ("advantage", "learned")
-
-SCHEDULED_KEY = ("attack", "scheduled")
+from torchrl_marl_attack.keys import SCHEDULED_KEY
 TIMED_ACTION_KEY, TIMED_MASK_KEY = ("attack", "timed_action"), ("attack", "timed_action_mask")
 BUDGET_KEY = ("attack", "budget")
 _STEPS, _ATTACKED = ("attack", "timing_steps"), ("attack", "timing_attacked")
@@ -89,7 +89,8 @@ def adversary_advantage(adversary_q: torch.Tensor, target: torch.Tensor, own: to
 
 
 def check_timing_options(timing: str, options: Mapping | None) -> dict:
-    """``options`` of ``timing``, each checked (a fraction outside (0, 1] is refused).
+    """``options`` of ``timing``, each checked (a fraction outside (0, 1] is refused; the rule's own checks in
+    :meth:`TimingRule.check_options`).
 
         >>> check_timing_options("random", {"fraction": 0.25})
         {'fraction': 0.25}
@@ -98,14 +99,14 @@ def check_timing_options(timing: str, options: Mapping | None) -> dict:
         ...
         ValueError: timing option fraction (the share of each battle's steps attacked) must be in (0, 1], got 1.5
     """
-    if timing not in TIMINGS:
+    if timing not in TIMING_REGISTRY:
         raise ValueError(f"unknown timing {timing!r}; choose one of {list(TIMINGS)}")
     options = {k: v for k, v in dict(options or {}).items() if v is not None}
     takes = TIMING_OPTIONS[timing]
     unknown = [k for k in options if k not in takes]
     if unknown:
         raise ValueError(f"timing option(s) {unknown} do not apply to timing {timing!r}; it takes {sorted(takes)}")
-    missing = [k for k in takes if k not in options]
+    missing = [k for k in takes if k not in options and takes[k] is None]
     if missing:
         raise ValueError(f"timing {timing!r} needs {missing} (timing_options={{...}})")
     if "fraction" in options:
@@ -113,41 +114,184 @@ def check_timing_options(timing: str, options: Mapping | None) -> dict:
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f <= 1:
             raise ValueError(f"timing option fraction (the share of each battle's steps attacked) must be in (0, 1], "
                              f"got {f!r}")
-    if "threshold" in options:
-        t = options["threshold"]
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or t < 0:
-            what = "the adversary's value gain" if timing == "advantage" else "the victim's Q-value gap"
-            raise ValueError(f"timing option threshold ({what}) must be a number >= 0, got {t!r}")
+    TIMING_REGISTRY.get(timing).check_options(options)
     return options
+
+
+def register_timing(cls=None, *, overwrite: bool = False):
+    """Registers a :class:`TimingRule` subclass under its ``name`` with its ``options`` (None: required; every
+    scheduled rule takes ``fraction``, its budget). Use as a decorator; then ``AttackSpec(timing=<name>,
+    timing_options={...})``, grids and the recipes take it.
+
+        >>> @register_timing
+        ... class EveryOther(TimingRule):
+        ...     "Wants every other step of a battle (a toy)."
+        ...     name, options = "every_other", {"fraction": None}
+        ...     def want(self, tensordict, q, mask, steps):
+        ...         return steps % 2 == 0
+        >>> "every_other" in TIMINGS
+        True
+        >>> TIMING_REGISTRY.unregister("every_other")
+    """
+
+    def add(c):
+        if not (isinstance(c, type) and issubclass(c, TimingRule)):
+            raise TypeError(f"register_timing takes a TimingRule subclass, got {c!r}")
+        if not isinstance(getattr(c, "name", None), str) or not isinstance(getattr(c, "options", None), dict):
+            raise TypeError(f"{c.__name__} must declare name (a str) and options (a dict of defaults) as class "
+                            f"attributes")
+        if c.scheduled and "fraction" not in c.options:
+            raise TypeError(f"{c.__name__}: a scheduled timing takes the budget 'fraction' (options={{'fraction': "
+                            f"None, ...}})")
+        return TIMING_REGISTRY.register(c.name, c, c.options, overwrite=overwrite)
+
+    return add if cls is None else add(cls)
+
+
+class TimingRule:
+    """Which steps of each battle are worth attacking: a timing's one job, an extension point.
+
+    :class:`AttackTiming` runs a rule under the budget (``fraction``, the module docstring): it attacks a step where
+    the rule :meth:`want` s it, the budget allows it and the victim has a choice. A subclass declares ``name`` and
+    ``options`` (None: required) as class attributes; ``reads`` the keys it reads besides the victim's clean
+    Q-values and mask, ``after_target`` whether it must run after the target policy (it reads the target).
+
+    Args:
+        victim: the attacked agent.
+        seed: seed of its draws (a rule with randomness).
+        group: the agents' key.
+        **config: its options (checked by :func:`check_timing_options`).
+    """
+
+    name: str = ""
+    options: dict = {}
+    reads: tuple = ()
+    after_target = False
+    #: False for ``every`` (no schedule) and ``learned`` (the budget-trained adversary decides): the builder's own
+    scheduled = True
+
+    def __init__(self, victim: int, seed: int = 0, group: str = "agents", **config):
+        self.victim, self.seed, self.group, self.config = victim, seed, group, dict(config)
+
+    @classmethod
+    def check_options(cls, options: dict) -> None:
+        """Raises ValueError naming a bad value of ``options`` (``fraction`` is checked already)."""
+
+    def want(self, tensordict: TensorDictBase, q: torch.Tensor, mask: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """[B] bool: the steps worth attacking, from the victim's clean Q-values ``q`` [B, n], its legal actions
+        ``mask`` [B, n] and each battle's step count ``steps`` [B] (from 0)."""
+        raise NotImplementedError
+
+
+def _check_threshold(timing: str, options: dict, what: str) -> None:
+    t = options.get("threshold")
+    if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or t < 0):
+        raise ValueError(f"timing option threshold ({what}) must be a number >= 0, got {t!r}")
+
+
+@register_timing
+class EveryStep(TimingRule):
+    """``every``: the paper's attacker, every step (no schedule)."""
+
+    name, options, scheduled = "every", {}, False
+
+
+@register_timing
+class GapTiming(TimingRule):
+    """``gap``: where the victim's preference gap (:func:`preference_gap`) is at least ``threshold``."""
+
+    name, options = "gap", {"fraction": None, "threshold": None}
+
+    @classmethod
+    def check_options(cls, options: dict) -> None:
+        _check_threshold(cls.name, options, "the victim's Q-value gap")
+
+    def want(self, tensordict, q, mask, steps):
+        return preference_gap(q, mask) >= self.config["threshold"]
+
+
+@register_timing
+class AdvantageTiming(TimingRule):
+    """``advantage``: where the learned target's value of its target beats that of the victim's own action by at
+    least ``threshold`` (:func:`adversary_advantage`); after the target policy (OW / OWR)."""
+
+    name, options = "advantage", {"fraction": None, "threshold": None}
+    reads, after_target = (ADVERSARY_VALUE_KEY, TARGET_KEY), True
+
+    @classmethod
+    def check_options(cls, options: dict) -> None:
+        _check_threshold(cls.name, options, "the adversary's value gain")
+
+    def want(self, tensordict, q, mask, steps):
+        adversary_q = tensordict.get(ADVERSARY_VALUE_KEY, None)
+        if adversary_q is None:
+            raise KeyError(f"timing 'advantage' reads {ADVERSARY_VALUE_KEY}, which a learned target (OW / OWR) "
+                           "writes: place AttackTiming after it")
+        own = tensordict.get((self.group, "action"))[:, self.victim]
+        return adversary_advantage(adversary_q, tensordict.get(TARGET_KEY), own) >= self.config["threshold"]
+
+
+@register_timing
+class LearnedTiming(TimingRule):
+    """``learned``: the adversary trained under the budget decides (:class:`BudgetedLearnedTarget`)."""
+
+    name, options, scheduled = "learned", {"fraction": None}, False
+
+
+@register_timing
+class RandomTiming(TimingRule):
+    """``random``: each step with probability ``fraction`` (the baseline), from its own seeded generator."""
+
+    name, options = "random", {"fraction": None}
+
+    def want(self, tensordict, q, mask, steps):
+        B, device = q.shape[0], q.device
+        if getattr(self, "_generator", None) is None or self._generator.device != device:
+            self._generator = torch.Generator(device=device)
+            self._generator.manual_seed(self.seed)
+        return torch.rand(B, generator=self._generator, device=device) < float(self.config["fraction"])
+
+
+#: the timings that read a learned target's Q-values (``ADVERSARY_VALUE_KEY``), so need OW / OWR; ``learned``
+#: needs one trained under the budget (:class:`BudgetedLearnedTarget`)
+LEARNED_TIMINGS = ("advantage", "learned")
 
 
 class AttackTiming(TensorDictModuleBase):
     """Writes ``("attack", "scheduled")``: whether this step of each battle is attacked (module docstring).
 
-    Place it after the team's clean pass (it reads ``("agents", "action_value")``) and the
-    target policy (``advantage`` reads the target and the learned target's Q-values), before
-    the attack.
+    Place it after the team's clean pass (it reads ``("agents", "action_value")``) and, for a rule with
+    ``after_target`` (``advantage`` reads the target and the learned target's Q-values), the target policy,
+    before the attack.
 
     Args:
         victim: the attacked agent.
-        timing: ``"gap"``, ``"advantage"`` or ``"random"`` (``"learned"``: :class:`BudgetedLearnedTarget`).
+        timing: a scheduled timing of :data:`TIMINGS` (``"gap"``, ``"advantage"``, ``"random"``, or one registered
+            with :func:`register_timing`; ``"learned"``: :class:`BudgetedLearnedTarget`).
         fraction: the most of each battle's steps that may be attacked, in (0, 1].
         threshold: ``gap``: the victim's Q-value gap from which a step is worth attacking;
             ``advantage``: the adversary's value gain (see :func:`adversary_advantage`).
-        seed: ``random`` only: seed of its draws.
+        seed: seed of the rule's draws (``random``).
+        **options: a registered rule's other options.
     """
 
     def __init__(self, victim: int, timing: str, fraction: float, threshold: float | None = None, seed: int = 0,
-                 group: str = "agents"):
+                 group: str = "agents", **options):
         super().__init__()
-        check_timing_options(timing, {"fraction": fraction, **({"threshold": threshold} if timing != "random" else {})})
+        cls = TIMING_REGISTRY.get(timing)
+        if not cls.scheduled:
+            raise ValueError(f"timing {timing!r} has no schedule of its own; AttackTiming takes "
+                             f"{[t for t in TIMINGS if TIMING_REGISTRY.get(t).scheduled]}")
+        options = {"fraction": fraction, **({"threshold": threshold} if threshold is not None else {}), **options}
+        options = check_timing_options(timing, options)
+        defaults = {k: v for k, v in cls.options.items() if v is not None}
+        self.rule = cls(victim, seed=seed, group=group, **{**defaults, **options})
         self.victim, self.timing, self.fraction, self.threshold, self.seed = victim, timing, float(fraction), threshold, seed
         self.value_key, self.mask_key = (group, "action_value"), (group, "action_mask")
-        self.in_keys = [self.value_key, self.mask_key, "is_init", _STEPS, _ATTACKED]
-        if timing == "advantage":
-            self.in_keys += [ADVERSARY_VALUE_KEY, TARGET_KEY, (group, "action")]
+        self.in_keys = [self.value_key, self.mask_key, "is_init", _STEPS, _ATTACKED, *cls.reads]
+        if cls.after_target:
+            self.in_keys.append((group, "action"))
         self.out_keys = [SCHEDULED_KEY, ("next", *_STEPS), ("next", *_ATTACKED)]
-        self._generator = None
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         q = tensordict.get(self.value_key)[:, self.victim]
@@ -157,21 +301,7 @@ class AttackTiming(TensorDictModuleBase):
         steps, attacked = budget_counters(tensordict, B, device)
         allowed = budget_allows(steps, attacked, self.fraction)
         choice = mask.sum(-1) > 1  # a dead victim (no-op only) is never worth a step of budget
-        if self.timing == "gap":
-            want = preference_gap(q, mask) >= self.threshold
-        elif self.timing == "advantage":
-            adversary_q = tensordict.get(ADVERSARY_VALUE_KEY, None)
-            if adversary_q is None:
-                raise KeyError(f"timing 'advantage' reads {ADVERSARY_VALUE_KEY}, which a learned target (OW / OWR) "
-                               "writes: place AttackTiming after it")
-            own = tensordict.get(self.in_keys[-1])[:, self.victim]
-            want = adversary_advantage(adversary_q, tensordict.get(TARGET_KEY), own) >= self.threshold
-        else:
-            if self._generator is None or self._generator.device != device:
-                self._generator = torch.Generator(device=device)
-                self._generator.manual_seed(self.seed)
-            want = torch.rand(B, generator=self._generator, device=device) < self.fraction
-        scheduled = allowed & want & choice
+        scheduled = allowed & self.rule.want(tensordict, q, mask, steps) & choice
         tensordict.set(SCHEDULED_KEY, scheduled)
         tensordict.set(("next", *_STEPS), steps + 1)
         tensordict.set(("next", *_ATTACKED), attacked + scheduled.long())

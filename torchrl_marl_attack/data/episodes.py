@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 
 __all__ = ["EpisodeAssembler", "EPISODE_KEYS"]
 
-MASK_KEY = ("collector", "mask")
+from torchrl_marl_attack.keys import COLLECTOR_MASK_KEY as MASK_KEY
 
 #: What recurrent QMIX (and the adversary's DQN) need from each step.
 EPISODE_KEYS = [

@@ -10,7 +10,8 @@
   data, for a grid cell, one evaluation or an adversary trained against the defended team.
 """
 
-from torchrl_marl_attack.defences.defence import Defence, defended_policy, flag_summary
+from torchrl_marl_attack.defences.defence import (MITIGATION_REGISTRY, MITIGATIONS, Defence, defended_policy,
+                                                  flag_summary, register_mitigation)
 from torchrl_marl_attack.defences.detector import (
     BehaviourDetector,
     BehaviourModel,
@@ -31,5 +32,5 @@ from torchrl_marl_attack.defences.training_attack import (
     make_training_attack,
 )
 
-__all__ = ["Defence", "defended_policy", "flag_summary", "BehaviourDetector", "BehaviourModel", "DetectorAwareTarget", "QuarantineMitigation", "calibrate_detector", "evaluate_detector",
+__all__ = ["Defence", "defended_policy", "flag_summary", "MITIGATION_REGISTRY", "MITIGATIONS", "register_mitigation", "BehaviourDetector", "BehaviourModel", "DetectorAwareTarget", "QuarantineMitigation", "calibrate_detector", "evaluate_detector",
            "load_detector", "roc_auc", "save_detector", "train_detector", "FORCED_KEY", "TRAINING_ATTACKS", "TrainingAttack", "check_training_attack", "make_training_attack"]

@@ -24,6 +24,15 @@ from the same data, checked before any battle:
 
 Against direct control the attacker owns the victim's actuator: nothing the team decides can
 replace that action, so there the defence only watches (the cell still reports its flags).
+
+What a flag does is an extension point: a *mitigation* is a module built around the detector
+(``cls(detector, **options)``) and registered by name with :func:`register_mitigation`; the
+quarantine is the shipped one (``quarantine=True`` is ``mitigation="quarantine"``), and
+``Defence(detector=..., mitigation="<yours>", mitigation_options={...})`` takes any other:
+
+    >>> from torchrl_marl_attack.defences import MITIGATIONS
+    >>> list(MITIGATIONS)
+    ['quarantine']
 """
 
 from __future__ import annotations
@@ -36,8 +45,47 @@ import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 
 from torchrl_marl_attack.defences.detector import QuarantineMitigation, load_detector
+from torchrl_marl_attack.registry import Registry, RegistryNames
 
-__all__ = ["Defence", "defended_policy", "flag_summary"]
+__all__ = ["Defence", "defended_policy", "flag_summary", "MITIGATION_REGISTRY", "MITIGATIONS", "register_mitigation"]
+
+#: What a flag does, by name (:func:`register_mitigation`): each entry is a module class built as
+#: ``cls(detector, **options)`` and placed after the (attacked) policy instead of the detector.
+MITIGATION_REGISTRY = Registry("mitigation")
+
+#: the registered mitigations' names, live
+MITIGATIONS = RegistryNames(MITIGATION_REGISTRY)
+
+
+def register_mitigation(name: str, options: Mapping | None = None, *, overwrite: bool = False):
+    """Registers a mitigation module class as ``name`` with its ``options`` (name -> default), as a decorator.
+
+    The class is built as ``cls(detector, **options)`` around the defence's
+    :class:`~torchrl_marl_attack.defences.BehaviourDetector`: it must write the detector's entries (call it) and
+    may change the agents' actions after a flag, as :class:`~torchrl_marl_attack.defences.QuarantineMitigation`.
+
+        >>> from tensordict.nn import TensorDictModuleBase
+        >>> @register_mitigation("watch_only")
+        ... class WatchOnly(TensorDictModuleBase):
+        ...     def __init__(self, detector):
+        ...         super().__init__()
+        ...         self.detector, self.in_keys, self.out_keys = detector, detector.in_keys, detector.out_keys
+        ...     def forward(self, tensordict):
+        ...         return self.detector(tensordict)
+        >>> Defence(detector="pretrained:detector_2s3z", mitigation="watch_only").to_dict()["mitigation"]
+        'watch_only'
+        >>> MITIGATION_REGISTRY.unregister("watch_only")
+    """
+
+    def add(cls):
+        if not (isinstance(cls, type) and issubclass(cls, TensorDictModuleBase)):
+            raise TypeError(f"register_mitigation takes a TensorDictModuleBase subclass, got {cls!r}")
+        return MITIGATION_REGISTRY.register(name, cls, options, overwrite=overwrite)
+
+    return add
+
+
+register_mitigation("quarantine")(QuarantineMitigation)
 
 
 @dataclass(frozen=True)
@@ -49,10 +97,16 @@ class Defence:
             or ``"pretrained:NAME"``) that watches every agent; None: no defence.
         quarantine: from the step after an agent is flagged it acts by the monitor's most likely
             action (:class:`~torchrl_marl_attack.defences.QuarantineMitigation`); needs ``detector``.
+            The same as ``mitigation="quarantine"``.
+        mitigation: what a flag does, a name of :data:`MITIGATIONS` (None: the detector only watches, or
+            ``quarantine``); needs ``detector``.
+        mitigation_options: the mitigation's options (over its registered defaults).
     """
 
     detector: str | None = None
     quarantine: bool = False
+    mitigation: str | None = None
+    mitigation_options: Mapping | None = None
 
     def __post_init__(self):
         from torchrl_marl_attack.pretrained import PRETRAINED_DETECTORS
@@ -65,11 +119,42 @@ class Defence:
         if self.quarantine and self.detector is None:
             raise ValueError("quarantine=True needs a detector (detector=<path or pretrained:NAME>) to decide whom "
                              "to quarantine")
+        self._check_mitigation()
         if self.detector is not None and self.detector.startswith("pretrained:"):
             name = self.detector[len("pretrained:"):]
             if name not in PRETRAINED_DETECTORS:
                 raise ValueError(f"unknown pretrained detector {name!r} in detector={self.detector!r}; shipped: "
                                  f"{sorted(PRETRAINED_DETECTORS)}")
+
+    def _check_mitigation(self) -> None:
+        m = self.mitigation
+        if m is not None:
+            if not isinstance(m, str) or m not in MITIGATION_REGISTRY:
+                raise ValueError(f"unknown mitigation {m!r}; choose one of {list(MITIGATIONS)} (or register one with "
+                                 f"register_mitigation)")
+            m = m.strip().lower()
+            if self.quarantine and m != "quarantine":
+                raise ValueError(f"quarantine=True and mitigation={m!r}: a defence has one mitigation")
+            if self.detector is None:
+                raise ValueError(f"mitigation={m!r} needs a detector (detector=<path or pretrained:NAME>) to decide "
+                                 f"whom it applies to")
+        options = self.mitigation_options
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"mitigation_options must be a dict, got {options!r}")
+        if options and m is None:
+            raise ValueError(f"mitigation_options {dict(options)} given without a mitigation")
+        if options:
+            takes = MITIGATION_REGISTRY.options(m)
+            unknown = sorted(set(options) - set(takes))
+            if unknown:
+                raise ValueError(f"mitigation option(s) {unknown} do not apply to mitigation {m!r}; it takes "
+                                 f"{sorted(takes)}")
+        if m == "quarantine":  # one form of the shipped mitigation, so that signatures stay those of 0.5
+            object.__setattr__(self, "quarantine", True)
+            object.__setattr__(self, "mitigation", None)
+        elif m is not None:
+            object.__setattr__(self, "mitigation", m)
+        object.__setattr__(self, "mitigation_options", dict(options) if options else None)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "Defence | None":
@@ -87,7 +172,14 @@ class Defence:
         return cls(**dict(d))
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The defence as data; ``mitigation`` (and its options) only where it is not the quarantine, so that a
+        shipped defence's dict (and the signature of the cells run behind it) is that of earlier versions."""
+        out = {"detector": self.detector, "quarantine": self.quarantine}
+        if self.mitigation is not None:
+            out["mitigation"] = self.mitigation
+            if self.mitigation_options:
+                out["mitigation_options"] = dict(self.mitigation_options)
+        return out
 
     def path(self) -> str | None:
         """The detector's file (``pretrained:`` resolved), or None."""
@@ -100,8 +192,10 @@ class Defence:
         refused): the quarantine, or the detector alone where ``threat`` is direct control or no quarantine."""
         device = device or getattr(env, "device", None) or "cpu"
         detector, _ = load_detector(self.path(), env=env, device=device)
-        if self.quarantine and threat != "direct":
-            return QuarantineMitigation(detector)
+        mitigation = "quarantine" if self.quarantine else self.mitigation
+        if mitigation is not None and threat != "direct":
+            options = {**MITIGATION_REGISTRY.options(mitigation), **(self.mitigation_options or {})}
+            return MITIGATION_REGISTRY.get(mitigation)(detector, **options)
         return detector
 
 

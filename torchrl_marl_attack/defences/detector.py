@@ -55,7 +55,9 @@ __all__ = ["BehaviourModel", "BehaviourDetector", "DetectorAwareTarget", "Quaran
            "save_detector", "load_detector", "evaluate_detector", "roc_auc", "SCORE_KEY", "FLAG_KEY"]
 
 DETECTOR_FORMAT = "torchrl_marl_attack.detector/1"
-SCORE_KEY, FLAG_KEY, SURPRISAL_KEY = ("detector", "score"), ("detector", "flag"), ("detector", "surprisal")
+from torchrl_marl_attack.keys import DETECTOR_FLAG_KEY as FLAG_KEY
+from torchrl_marl_attack.keys import DETECTOR_SCORE_KEY as SCORE_KEY
+from torchrl_marl_attack.keys import DETECTOR_SURPRISAL_KEY as SURPRISAL_KEY
 _HIDDEN, _PREV, _WINDOW = ("detector", "hidden"), ("detector", "prev_action"), ("detector", "window")
 
 

@@ -53,7 +53,7 @@ __all__ = ["TrainingAttack", "TRAINING_ATTACKS", "check_training_attack", "make_
 #: the attacks a training mix may name
 TRAINING_ATTACKS = ("random", "lw", "ow", "owr")
 LEARNED = ("ow", "owr")
-FORCED_KEY = ("attack", "forced")
+from torchrl_marl_attack.keys import FORCED_KEY
 _VICTIM, _KIND = ("attack", "train_victim"), ("attack", "train_kind")
 
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from torchrl_marl_attack.attacks import make_crafter
-from torchrl_marl_attack.attacks.access import load_surrogate
+from torchrl_marl_attack.attacks.access import access_mode
 from torchrl_marl_attack.attacks.spec import AttackSpec
 from torchrl_marl_attack.attacks.timing import check_learned_budget
 from torchrl_marl_attack.defences.defence import Defence
@@ -38,7 +38,6 @@ from torchrl_marl_attack.pretrained import (
     pretrained_adversary_path,
     read_adversary_metadata,
     resolve_adversary_path,
-    resolve_team_path,
     shipped_adversary_name,
     env_for_team,
 )
@@ -123,8 +122,9 @@ def signature(cell: Cell, team, adversary: str | None, *, stream: str, device: s
         team_name, team_sha = team, file_digest(team)
     sig = {"spec": spec, "episodes": int(cell.episodes), "team": team_name, "team_sha256": team_sha,
            "adversary_sha256": file_digest(adversary), "stream": stream, "device": str(device)}
-    if cell.spec.access == "transfer":  # a retrained surrogate invalidates its cells too
-        sig["surrogate_sha256"] = file_digest(resolve_team_path(cell.spec.access_options["surrogate"]))
+    if cell.spec.threat == "perturb":  # a retrained file the access mode reads (a surrogate) invalidates its cells
+        for name, path in access_mode(cell.spec.access, cell.spec.access_options).checkpoints().items():
+            sig[f"{name}_sha256"] = file_digest(path)
     if defence is not None:
         sig["defence"], sig["detector_sha256"] = defence.to_dict(), file_digest(defence.path())
     return sig
@@ -325,9 +325,8 @@ def run_grid(grid: Grid, team, output_dir, *, task=None, device="cpu", threads: 
         if cell.spec.crafter is not None:
             make_crafter(cell.spec.crafter, layout=env.layout, bounds=observation_bounds(env), **cell.spec.crafter_options)
             check_team_access(cell.spec, team_net)
-
-        if cell.spec.access == "transfer":  # a surrogate of another map or size: refused before any battle
-            load_surrogate(cell.spec.access_options["surrogate"], team_net, env)
+            # e.g. a transfer attack's surrogate of another map or size: refused before any battle
+            access_mode(cell.spec.access, cell.spec.access_options).check_env(team_net, env)
     adversary_paths = {adversary_key(c): paths[c.key] for c in grid.cells if c.adversary is not None
                        and c.key in paths and not (c.spec.victims and paths[c.key] is None)}
 

@@ -18,9 +18,7 @@ from torchrl_marl_attack.envs.observations import ObservationLayout
 
 __all__ = ["RandomLegalPolicy", "FocusFirePolicy", "sample_legal"]
 
-OBS_KEY = ("agents", "observation")
-MASK_KEY = ("agents", "action_mask")
-ACTION_KEY = ("agents", "action")
+from torchrl_marl_attack.keys import ACTION_KEY, MASK_KEY, OBS_KEY
 
 
 def sample_legal(mask: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

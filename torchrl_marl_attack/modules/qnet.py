@@ -32,11 +32,7 @@ from torchrl.modules import EGreedyModule, QMixer, QValueModule, VDNMixer
 
 __all__ = ["AgentQNetwork", "AnnealedEGreedy", "HyperQMixer", "make_mixer", "make_team_policy", "make_exploration", "team_env"]
 
-OBS_KEY = ("agents", "observation")
-HIDDEN_KEY = ("agents", "rnn_hidden")
-VALUE_KEY = ("agents", "action_value")
-MASK_KEY = ("agents", "action_mask")
-ACTION_KEY = ("agents", "action")
+from torchrl_marl_attack.keys import ACTION_KEY, HIDDEN_KEY, MASK_KEY, OBS_KEY, VALUE_KEY
 
 
 class AgentQNetwork(TensorDictModuleBase):

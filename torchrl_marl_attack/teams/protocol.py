@@ -35,13 +35,7 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 __all__ = ["TeamProtocol", "EnvSizedTeam", "TeamMismatchError", "GROUP", "OBS_KEY", "MASK_KEY", "ACTION_KEY", "SCORE_KEY",
            "CHOSEN_KEY", "state_fingerprint"]
 
-GROUP = "agents"
-OBS_KEY = (GROUP, "observation")
-MASK_KEY = (GROUP, "action_mask")
-ACTION_KEY = (GROUP, "action")
-#: where a team's policy writes its scores over the actions (Q-values or logits), read by the targets
-SCORE_KEY = (GROUP, "action_value")
-CHOSEN_KEY = (GROUP, "chosen_action_value")
+from torchrl_marl_attack.keys import ACTION_KEY, CHOSEN_KEY, GROUP, MASK_KEY, OBS_KEY, SCORE_KEY
 
 
 class TeamMismatchError(ValueError):
