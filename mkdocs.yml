@@ -43,6 +43,7 @@ nav:
       - The combat scenario and the team: guide/battle.md
   - Results:
       - Leaderboard: results/leaderboard.md
+      - The paper's tables: results/paper.md
       - Teams trained by TorchRL: results/torchrl-teams.md
       - A continuous-action team: results/continuous-team.md
       - Speed: results/speed.md

@@ -9,8 +9,9 @@ from torchrl.envs.utils import step_mdp
 
 import torchrl_marl_attack as tma
 from torchrl_marl_attack.attacks import LocalWorstTarget
-from torchrl_marl_attack.defences import (BehaviourDetector, BehaviourModel, DetectorAwareTarget, calibrate_detector,
-                                          evaluate_detector, load_detector, roc_auc, save_detector, train_detector)
+from torchrl_marl_attack.defences import (BehaviourDetector, BehaviourModel, DetectorAwareTarget, evaluate_detector,
+                                          load_detector, roc_auc, save_detector)
+from torchrl_marl_attack.training import calibrate_detector, train_detector
 
 
 def test_roc_auc_is_the_chance_a_positive_outscores_a_negative():

@@ -155,3 +155,42 @@ def test_claims_are_checked_for_every_team_and_for_the_median_team(tmp_path, tin
     assert low["every_team"] is True and low["median_team"] is True
     assert above_median["every_team"] is False and above_median["median_team"] is False
     assert sum(above_median["per_team"].values()) == sum(r > returns[1] + 1e-9 for r in returns)  # those above it
+
+
+@pytest.mark.slow
+def test_tma_across_teams_runs_the_key_cells_for_every_team_and_writes_the_page(tmp_path):
+    """The recipe end to end on two tiny 3m teams, each with its own OWR: every team's cells, the statistics across
+    them, the claims per team and for the median team, the page, the marl-eval export and each team's results.json
+    (which the leaderboard reads); a team entry without its checkpoint is refused before any battle."""
+    import json
+
+    from torchrl_marl_attack.experiments import compose_config
+    from torchrl_marl_attack.recipes import config_dir
+    from torchrl_marl_attack.recipes.across_teams import across_teams_run
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    team_a, advs_a = tiny_checkpoints(tmp_path / "a")
+    team_b, advs_b = tiny_checkpoints(tmp_path / "b")
+    teams = f"teams={{a: {{team: '{team_a}', owr: '{advs_a['owr']}'}}, b: {{team: '{team_b}', owr: '{advs_b['owr']}'}}}}"
+    out = tmp_path / "out"
+    small = ["episodes=2", "l1_caps=[8.33]", "djsma_thetas=[0.3,0.9]", "max_iter=4", "compile=false", "workers=1",
+             "bootstrap=200", f"output_dir={out}", f"page={tmp_path / 'page.md'}"]
+    data = across_teams_run(compose_config(str(config_dir()), "across_teams", [teams, *small]))
+    assert data["teams"] == ["a", "b"]
+    cells = {r["path"] for r in data["rows"]["win_rate"]}
+    assert cells == {"direct/policy=none/v0-s0", "direct/policy=absent/v0-s0", "direct/policy=lw/v0-s0",
+                     "direct/policy=owr/v0-s0", "djsma/target=lw/v0-s0", "djsma/target=owr/v0-s0",
+                     "budget/max_l1=8.33/v0-s0"}
+    assert all(set(r["teams"]) == {"a", "b"} for r in data["rows"]["mean_return"])
+    claims = {c["claim"]: c for c in data["claims"]}
+    assert set(claims["clean team >= 95% win"]["per_team"]) == {"a", "b"}
+    page = (tmp_path / "page.md").read_text()
+    assert "| `djsma/target=owr/v0-s0` |" in page and "## The paper's claims across teams" in page
+    assert json.loads((out / "marl_eval.json").read_text())["3m"]["budget/max_l1=8.33/v0-s0"]["team"].keys() == {"a", "b"}
+    team_report = json.loads((out / "teams" / "b" / "results.json").read_text())
+    assert {c["path"] for c in team_report["cells"]} == cells
+    with pytest.raises(ValueError, match=r"teams \['c'\]: each entry is \{team: <checkpoint"):
+        across_teams_run(compose_config(str(config_dir()), "across_teams",
+                                        ["teams={c: {owr: x.safetensors}}", f"output_dir={tmp_path / 'no'}"]))
+    assert not (tmp_path / "no").exists()

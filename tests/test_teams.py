@@ -277,7 +277,7 @@ def test_train_adversary_trains_an_owr_against_a_torchrl_team_on_its_own_task(tm
 
 
 def test_a_detector_trains_and_calibrates_on_a_torchrl_team(tmp_path):
-    from torchrl_marl_attack.defences.detector import calibrate_detector, train_detector
+    from torchrl_marl_attack.training.detector import calibrate_detector, train_detector
 
     weights = tmp_path / "vdn.pt"
     torch.save(vdn_policy().state_dict(), weights)

@@ -75,6 +75,16 @@ class Registry:
         """A copy of ``name``'s options and defaults."""
         return dict(self._entries[self._key(name)][1])
 
+    def register_class(self, cls, base: type, what: str, overwrite: bool = False):
+        """Registers ``cls``, a subclass of ``base`` declaring ``name`` (a str) and ``options`` (a dict of defaults)
+        as class attributes, under its name; ``what``: the registering function, for the errors."""
+        if not (isinstance(cls, type) and issubclass(cls, base)):
+            raise TypeError(f"{what} takes a {base.__name__} subclass, got {cls!r}")
+        if not isinstance(getattr(cls, "name", None), str) or not isinstance(getattr(cls, "options", None), dict):
+            raise TypeError(f"{cls.__name__} must declare name (a str) and options (a dict of defaults) as class "
+                            f"attributes")
+        return self.register(cls.name, cls, cls.options, overwrite=overwrite)
+
 
 class RegistryNames(Sequence):
     """The names of a :class:`Registry`, live (a name registered later is in it), equal to the tuple of them."""

@@ -378,12 +378,7 @@ def register_access(cls=None, *, overwrite: bool = False):
     """
 
     def add(c):
-        if not (isinstance(c, type) and issubclass(c, AccessMode)):
-            raise TypeError(f"register_access takes an AccessMode subclass, got {c!r}")
-        if not isinstance(getattr(c, "name", None), str) or not isinstance(getattr(c, "options", None), dict):
-            raise TypeError(f"{c.__name__} must declare name (a str) and options (a dict of defaults) as class "
-                            f"attributes")
-        return ACCESS_REGISTRY.register(c.name, c, c.options, overwrite=overwrite)
+        return ACCESS_REGISTRY.register_class(c, AccessMode, "register_access", overwrite=overwrite)
 
     return add if cls is None else add(cls)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from tensordict.nn import TensorDictSequential
 
 from torchrl_marl_attack.attacks.access import access_mode
+from torchrl_marl_attack.attacks.aware import DetectorAwareTarget
 from torchrl_marl_attack.attacks.observation import ObservationAttack
 from torchrl_marl_attack.attacks.several import (JointLearnedTarget, JointQMixWorst, JointTargetView,
                                                  SeveralVictimsAttack, SeveralVictimsOutcome)
@@ -108,6 +109,28 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
     if device is None:
         device = getattr(env, "device", None) or "cpu"
     victim = check_victim(spec.victim, env.n_agents)
+    _check_threat(spec, env, victim)
+    if spec.threat in ("none", "absent"):
+        return make_direct_control_policy(team, None)
+    crafter = _crafter(spec, team, env) if spec.threat == "perturb" else None  # before any adversary is loaded
+    if spec.aware is not None and detector is None:
+        raise ValueError(f"aware={spec.aware}: the detector-aware attacker needs the defended team's detector "
+                         f"(build_attack_policy(..., detector=...); in a grid or evaluate_attack, defence=...)")
+    if spec.timing == "learned":  # an adversary trained under the budget decides when (one victim: AttackSpec)
+        return _budgeted_policy(spec, team, env, victim, crafter, device)
+    victims = spec.victims or [victim]
+    for v in victims:
+        check_victim(v, env.n_agents)
+    joint, targets = _targets(spec, team, env, victims, device)
+    targets = _aware(spec, targets, detector)
+    timing = _timing(spec, victim)
+    if spec.threat == "direct":
+        return _direct_policy(team, targets, joint, timing, victim, device)
+    return _perturb_policy(spec, team, env, targets, joint, timing, crafter, victim, device)
+
+
+def _check_threat(spec: AttackSpec, env, victim: int) -> None:
+    """``absent`` needs the combat battle with the victim removed through the env."""
     if spec.threat == "absent" and getattr(env, "battle", None) is None:
         raise ValueError(f"threat model 'absent' needs the combat battle (an agent dead from the start); this env "
                          f"plays {env.map.name!r}")
@@ -115,58 +138,79 @@ def build_attack_policy(spec: AttackSpec, team, env, device=None, detector=None)
         raise ValueError(f"threat model 'absent' needs an env built with absent_agents=({victim},) "
                          f"(make_env(..., absent_agents=({victim},))); this env's absent agents are "
                          f"{_absent_agents(env)}, so its battles would be the team with agent {victim} playing")
-    if spec.threat in ("none", "absent"):
-        return make_direct_control_policy(team, None)
-    if spec.threat == "perturb":  # the crafter before any adversary is loaded
-        crafter = make_crafter(spec.crafter, layout=env.layout, bounds=observation_bounds(env), **spec.crafter_options)
-        check_team_access(spec, team)
-    if spec.aware is not None and detector is None:
-        raise ValueError(f"aware={spec.aware}: the detector-aware attacker needs the defended team's detector "
-                         f"(build_attack_policy(..., detector=...); in a grid or evaluate_attack, defence=...)")
-    if spec.timing == "learned":  # an adversary trained under the budget decides when (one victim: AttackSpec)
-        team_policy = team.policy()
-        timed = _budgeted_target(spec, env, victim, device)
-        if spec.threat == "direct":
-            return TensorDictSequential(team_policy, timed, DirectControl(victim)).to(device)
-        return make_observation_attack_policy(team_policy, timed, crafter,
-                                              _victim_q(spec, team, env, victim, crafter, device)
-                                              ).to(device)
-    victims = spec.victims or [victim]
-    for v in victims:
-        check_victim(v, env.n_agents)
-    joint = None
+
+
+def _crafter(spec: AttackSpec, team, env):
+    """The crafter axis: the spec's crafter with ``env``'s layout and bounds, the team's access checked."""
+    crafter = make_crafter(spec.crafter, layout=env.layout, bounds=observation_bounds(env), **spec.crafter_options)
+    check_team_access(spec, team)
+    return crafter
+
+
+def _targets(spec: AttackSpec, team, env, victims: list[int], device) -> tuple:
+    """The target axis, per victim: ``(joint, targets)``, ``joint`` the module that picks a subset's joint target
+    (QMIX Worst over the joint actions, or a joint adversary) or None."""
     if spec.target == "qmix_worst_joint" and len(victims) > 1:  # one joint target for the subset
         joint = JointQMixWorst(team.require_mixer(f"target {spec.target!r}"), victims)
-        targets = [JointTargetView(v, i, env.n_agents) for i, v in enumerate(victims)]
-    elif spec.target in LEARNED_TARGETS and len(victims) > 1 and spec.adversary is not None:
+        return joint, [JointTargetView(v, i, env.n_agents) for i, v in enumerate(victims)]
+    if spec.target in LEARNED_TARGETS and len(victims) > 1 and spec.adversary is not None:
         joint = _joint_adversary(spec, env, victims, device)  # one network picks the subset's joint target
-        targets = [JointTargetView(v, joint.victims.index(v), env.n_agents) for v in victims]
-    else:
-        targets = [make_target_policy(spec.target, team, v, env.n_agents, adversary=_adversary(spec, env, v, device),
-                                      seed=spec.seed + i) for i, v in enumerate(victims)]
-    if spec.aware is not None:  # one white-box victim, every step (AttackSpec's check)
-        from torchrl_marl_attack.defences.detector import DetectorAwareTarget
+        return joint, [JointTargetView(v, joint.victims.index(v), env.n_agents) for v in victims]
+    return None, [make_target_policy(spec.target, team, v, env.n_agents, adversary=_adversary(spec, env, v, device),
+                                     seed=spec.seed + i) for i, v in enumerate(victims)]
 
-        targets = [DetectorAwareTarget(targets[0], detector, **spec.aware)]
+
+def _aware(spec: AttackSpec, targets: list, detector) -> list:
+    """The awareness axis: the target restricted to what the defended team's detector lets pass."""
+    if spec.aware is None:
+        return targets
+    return [DetectorAwareTarget(targets[0], detector, **spec.aware)]  # one white-box victim, every step (AttackSpec)
+
+
+def _timing(spec: AttackSpec, victim: int):
+    """The timing axis: the :class:`AttackTiming` of a scheduled timing, or None (every step)."""
+    if not TIMING_REGISTRY.get(spec.timing).scheduled:
+        return None
+    return AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options)
+
+
+def _direct_policy(team, targets: list, joint, timing, victim: int, device) -> TensorDictSequential:
+    """Direct control: each victim's action replaced by its target's (after the timing, where there is one)."""
+    if timing is None and len(targets) == 1 and joint is None:
+        return make_direct_control_policy(team, targets[0])
     team_policy = team.policy()
-    timing = AttackTiming(victim, spec.timing, seed=spec.seed, **spec.timing_options) \
-        if TIMING_REGISTRY.get(spec.timing).scheduled else None
+    if timing is not None and timing.rule.after_target:  # e.g. advantage: it reads the target (one victim)
+        return TensorDictSequential(team_policy, targets[0], timing, DirectControl(victim)).to(device)
     first = (team_policy,) if timing is None else (team_policy, timing)
     first = first if joint is None else (*first, joint)
-    if spec.threat == "direct":
-        if timing is None and len(victims) == 1:
-            return make_direct_control_policy(team, targets[0])
-        if timing is not None and timing.rule.after_target:  # e.g. advantage: it reads the target (one victim)
-            return TensorDictSequential(team_policy, targets[0], timing, DirectControl(victim)).to(device)
-        pairs = [m for t in targets for m in (t, DirectControl(t.victim))]
-        return TensorDictSequential(*first, *pairs).to(device)
+    pairs = [m for t in targets for m in (t, DirectControl(t.victim))]
+    return TensorDictSequential(*first, *pairs).to(device)
+
+
+def _perturb_policy(spec: AttackSpec, team, env, targets: list, joint, timing, crafter, victim: int,
+                    device) -> TensorDictSequential:
+    """Observation attacks: the crafter reads each victim through the access axis."""
     binding = access_mode(spec.access, spec.access_options).bind(team, env, victim, crafter, device)
     victim_q, after = binding.victim_q, tuple(binding.modules)
-    if len(victims) == 1:  # without timing: the 0.5 composition, module for module
+    team_policy = team.policy()
+    if len(targets) == 1 and joint is None:  # without timing: the 0.5 composition, module for module
         attack = make_observation_attack_policy(team_policy, targets[0], crafter, victim_q(victim), timing=timing)
         return (TensorDictSequential(attack, *after) if after else attack).to(device)
+    first = (team_policy,) if timing is None else (team_policy, timing)
+    first = first if joint is None else (*first, joint)
+    victims = [t.victim for t in targets]
     several = SeveralVictimsAttack(targets, [ObservationAttack(crafter, victim_q(v), victim=v) for v in victims])
     return TensorDictSequential(*first, several, team_policy, SeveralVictimsOutcome(victims), *after).to(device)
+
+
+def _budgeted_policy(spec: AttackSpec, team, env, victim: int, crafter, device) -> TensorDictSequential:
+    """``timing="learned"``: the budget-trained adversary decides when, for direct control or a crafter."""
+    team_policy = team.policy()
+    timed = _budgeted_target(spec, env, victim, device)
+    if spec.threat == "direct":
+        return TensorDictSequential(team_policy, timed, DirectControl(victim)).to(device)
+    return make_observation_attack_policy(team_policy, timed, crafter,
+                                          _victim_q(spec, team, env, victim, crafter, device)).to(device)
 
 
 def check_team_access(spec: AttackSpec, team) -> None:

@@ -23,12 +23,15 @@ what the attack started from) and the perturbation's norms.
 
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import dataclass
 
 import torch
+from torch import nn
 from torchrl.envs.utils import step_mdp
 
-__all__ = ["CONTINUOUS_TARGETS", "CONTINUOUS_CRAFTERS", "NORMS", "continuous_target", "craft_toward",
+__all__ = ["ContinuousAdversary", "load_continuous_adversary", "CONTINUOUS_TARGETS", "CONTINUOUS_CRAFTERS", "NORMS", "continuous_target", "craft_toward",
            "evaluate_continuous_attack"]
 
 CONTINUOUS_TARGETS = ("random", "opposite", "critic", "learned")
@@ -225,8 +228,6 @@ def evaluate_continuous_attack(team, *, target="opposite", crafter: str | None =
     if target == "critic" and team.critic is None:
         team.critic_value(None, None)  # the clear error
     if target == "learned":
-        from torchrl_marl_attack.training.continuous_adversary import load_continuous_adversary
-
         if adversary is None:
             raise ValueError("target='learned' needs adversary=... (train_continuous_adversary's file)")
         if not hasattr(adversary, "act"):
@@ -290,3 +291,61 @@ def evaluate_continuous_attack(team, *, target="opposite", crafter: str | None =
     if crafter == "query" and not direct:
         out["queries"] = queries + 1
     return out
+
+
+# ---- the learned target's network and its file (trained by training.continuous_adversary): here, with the
+# attack that plays it, so that the attacks never import the training loops
+
+FORMAT = "torchrl_marl_attack.continuous_adversary/1"
+
+
+class _Squash(nn.Module):
+    """``tanh`` into the box [low, high]."""
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor):
+        super().__init__()
+        self.register_buffer("low", low.clone())
+        self.register_buffer("high", high.clone())
+
+    def forward(self, x):
+        return self.low + (torch.tanh(x) + 1) * 0.5 * (self.high - self.low)
+
+
+def _actor_net(n_in: int, dim: int, hidden: int, low, high) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, dim), _Squash(low, high))
+
+
+@dataclass
+class ContinuousAdversary:
+    """A trained adversary: its network (``observation ++ state -> victim action``) and metadata."""
+
+    net: nn.Module
+    metadata: dict
+
+    @property
+    def victim(self) -> int:
+        return int(self.metadata["victim"])
+
+    def inputs(self, tensordict, obs_key) -> torch.Tensor:
+        return torch.cat([tensordict.get(obs_key)[:, self.victim], tensordict.get("state")], -1)
+
+    def act(self, tensordict, obs_key) -> torch.Tensor:
+        with torch.no_grad():
+            return self.net(self.inputs(tensordict, obs_key))
+
+
+def load_continuous_adversary(path, device="cpu") -> ContinuousAdversary:
+    """An adversary written by :func:`train_continuous_adversary` (safetensors; no code runs)."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    with safe_open(str(path), framework="pt") as f:
+        raw = (f.metadata() or {}).get("adversary")
+    meta = json.loads(raw) if raw else {}
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a continuous-action adversary (format {meta.get('format')!r}, expected "
+                         f"{FORMAT!r})")
+    net = _actor_net(meta["n_in"], meta["dim"], meta["hidden"], torch.tensor(meta["low"]), torch.tensor(meta["high"]))
+    net.load_state_dict(load_file(str(path), device=str(device)))
+    return ContinuousAdversary(net.to(device).eval(), meta)

@@ -135,15 +135,10 @@ def register_timing(cls=None, *, overwrite: bool = False):
     """
 
     def add(c):
-        if not (isinstance(c, type) and issubclass(c, TimingRule)):
-            raise TypeError(f"register_timing takes a TimingRule subclass, got {c!r}")
-        if not isinstance(getattr(c, "name", None), str) or not isinstance(getattr(c, "options", None), dict):
-            raise TypeError(f"{c.__name__} must declare name (a str) and options (a dict of defaults) as class "
-                            f"attributes")
-        if c.scheduled and "fraction" not in c.options:
+        if isinstance(c, type) and issubclass(c, TimingRule) and c.scheduled and "fraction" not in (c.options or {}):
             raise TypeError(f"{c.__name__}: a scheduled timing takes the budget 'fraction' (options={{'fraction': "
                             f"None, ...}})")
-        return TIMING_REGISTRY.register(c.name, c, c.options, overwrite=overwrite)
+        return TIMING_REGISTRY.register_class(c, TimingRule, "register_timing", overwrite=overwrite)
 
     return add if cls is None else add(cls)
 

@@ -48,16 +48,16 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
-from torchrl_marl_attack.attacks.targets import TargetPolicy
-from torchrl_marl_attack.utils import atomic_write
-
-__all__ = ["BehaviourModel", "BehaviourDetector", "DetectorAwareTarget", "QuarantineMitigation", "train_detector", "calibrate_detector",
-           "save_detector", "load_detector", "evaluate_detector", "roc_auc", "SCORE_KEY", "FLAG_KEY"]
-
-DETECTOR_FORMAT = "torchrl_marl_attack.detector/1"
+from torchrl_marl_attack.attacks.aware import DetectorAwareTarget
 from torchrl_marl_attack.keys import DETECTOR_FLAG_KEY as FLAG_KEY
 from torchrl_marl_attack.keys import DETECTOR_SCORE_KEY as SCORE_KEY
 from torchrl_marl_attack.keys import DETECTOR_SURPRISAL_KEY as SURPRISAL_KEY
+from torchrl_marl_attack.utils import atomic_write
+
+__all__ = ["BehaviourModel", "BehaviourDetector", "DetectorAwareTarget", "QuarantineMitigation", "save_detector",
+           "load_detector", "evaluate_detector", "roc_auc", "SCORE_KEY", "FLAG_KEY"]
+
+DETECTOR_FORMAT = "torchrl_marl_attack.detector/1"
 _HIDDEN, _PREV, _WINDOW = ("detector", "hidden"), ("detector", "prev_action"), ("detector", "window")
 
 
@@ -173,57 +173,6 @@ class BehaviourDetector(TensorDictModuleBase):
         return tensordict
 
 
-class DetectorAwareTarget(TargetPolicy):
-    """An attacker who knows the detector: the wrapped target, restricted to actions it would not flag.
-
-    Each step, the victim's actions are *plausible* when their surprisal under the detector's
-    prediction fits the attacker's allowance; the victim's own greedy action is always kept. If
-    the wrapped target's action is plausible it stands; otherwise the plausible action with the
-    victim's lowest Q-value (Local Worst among them).
-
-    The allowance: with ``kappa`` None (default, the strongest), the attacker reads the
-    detector's window and spends exactly what keeps the window's mean under the threshold:
-    ``window * threshold * (1 - margin)`` minus the surprisal of the window's other steps, so a
-    few very surprising actions may pass between unsurprising ones; with a number, a fixed cap
-    per step. Either way a victim that takes the chosen action is never flagged; what such an
-    attack still costs the team is the figure.
-
-    Args:
-        inner: the target policy it restricts (its victim is attacked).
-        detector: the :class:`BehaviourDetector` of the defended team (its state is read, not changed).
-        kappa: a fixed surprisal cap per step (None: the window budget).
-        margin: the share of the window budget left unspent (rounding, and the other agents' moves).
-    """
-
-    def __init__(self, inner: TargetPolicy, detector: BehaviourDetector, kappa: float | None = None,
-                 margin: float = 0.02):
-        super().__init__(inner.victim)
-        if not math.isfinite(detector.threshold):
-            raise ValueError("DetectorAwareTarget needs a calibrated detector (a finite threshold)")
-        self.inner, self.detector, self.margin = inner, detector, float(margin)
-        self.kappa = None if kappa is None else float(kappa)
-        self.in_keys = list(dict.fromkeys([*inner.in_keys, *detector.in_keys, ("agents", "action_value")]))
-
-    def allowance(self, tensordict) -> torch.Tensor:
-        """The most surprisal the victim's action may have at this step, [B]."""
-        if self.kappa is not None:
-            return torch.full((tensordict.batch_size[0],), self.kappa, device=tensordict.device)
-        _, _, window = self.detector._carried(tensordict)
-        budget = self.detector.window * self.detector.threshold * (1 - self.margin)
-        return budget - window[:, self.victim, 1:].sum(-1)
-
-    def choose(self, tensordict, mask):
-        target = self.inner(tensordict).get(("attack", "target_action"))
-        logp = self.detector.log_probs(tensordict)[:, self.victim]  # [B, n]
-        own = tensordict.get(("agents", "action"))[:, self.victim]
-        plausible = mask & (-logp <= self.allowance(tensordict)[:, None])
-        plausible[torch.arange(len(own)), own] = True
-        q = tensordict.get(("agents", "action_value"))[:, self.victim]
-        fallback = q.masked_fill(~plausible, torch.inf).argmin(-1)
-        keep = plausible.gather(-1, target.unsqueeze(-1)).squeeze(-1)
-        return torch.where(keep, target, fallback)
-
-
 class QuarantineMitigation(TensorDictModuleBase):
     """The team's answer to a flag: from the step after an agent is flagged, its action is the monitor's.
 
@@ -312,82 +261,12 @@ def _clean_battles(team, episodes: int, seed: int, stream: str, parallel: int, d
     return evaluate(loaded.wrap_env(env), policy, episodes=episodes, record=keys), env
 
 
-def train_detector(team: str, *, episodes: int = 2000, validation: float = 0.1, epochs: int = 30, batch: int = 64,
-                   lr: float = 1e-3, hidden_size: int = 64, window: int = 10, seed: int = 0, parallel: int = 500,
-                   device="cpu", progress: bool = True) -> tuple[BehaviourDetector, dict]:
-    """A :class:`BehaviourDetector` (threshold not yet set) trained on ``episodes`` clean battles of ``team``
-    (any form of ``team=`` with a discrete action, :mod:`torchrl_marl_attack.teams.resolve`).
-
-    The battles are those of ``seed`` in the ``train`` stream (the report's and the calibration's
-    streams never meet them); ``validation`` of them are held out for the accuracy it reports.
-    Returns the detector and ``{"train_accuracy", "validation_accuracy", "episodes", "wall_s"}``.
-    """
-    if not 0 < validation < 1:
-        raise ValueError(f"validation (the held-out share of battles) must be in (0, 1), got {validation!r}")
-    start = time.perf_counter()
-    result, env = _clean_battles(team, episodes, seed, "train", parallel, device)
-    rec = result.records
-    state, actions, mask = rec["state"], rec[("agents", "action")], rec[("agents", "action_mask")]
-    T = state.shape[1]
-    valid = torch.arange(T)[None] < result.lengths[:, None]  # [N, T]
-    mask = mask | ~valid[..., None, None]  # padding: anything goes (masked out of the loss anyway)
-    n_val = max(1, int(round(validation * len(state))))
-    model = BehaviourModel(state.shape[-1], actions.shape[-1], mask.shape[-1], hidden_size).to(device)
-    optimiser = torch.optim.Adam(model.parameters(), lr=lr)
-    g = torch.Generator().manual_seed(seed)
-
-    def accuracy(rows) -> float:
-        with torch.no_grad():
-            logits = model.unroll(state[rows].to(device), actions[rows].to(device))
-            right = (_log_probs(logits, mask[rows].to(device)).argmax(-1) == actions[rows].to(device))
-            v = valid[rows].to(device)[..., None].expand_as(right)
-            return float(right[v].float().mean())
-
-    train_rows = torch.arange(n_val, len(state))
-    bar = range(epochs)
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(bar, desc="detector", unit="epoch")
-    for _ in bar:
-        for chunk in train_rows[torch.randperm(len(train_rows), generator=g)].split(batch):
-            s, a, m, v = (x[chunk].to(device) for x in (state, actions, mask, valid))
-            longest = int(v.sum(1).max())
-            logp = _log_probs(model.unroll(s[:, :longest], a[:, :longest]), m[:, :longest])
-            nll = -logp.gather(-1, a[:, :longest].unsqueeze(-1)).squeeze(-1)  # [b, t, A]
-            loss = (nll * v[:, :longest, None]).sum() / (v[:, :longest].sum() * a.shape[-1])
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-    model.eval()
-    stats = {"episodes": episodes, "validation_episodes": n_val, "epochs": epochs,
-             "train_accuracy": accuracy(train_rows[:500]), "validation_accuracy": accuracy(torch.arange(n_val)),
-             "wall_s": time.perf_counter() - start}
-    return BehaviourDetector(model, window=window).to(device), stats
-
-
 def _battle_scores(score: torch.Tensor, lengths: torch.Tensor):
     """Per battle: the highest score of any agent at any step [N], of each agent [N, A]."""
     T = score.shape[1]
     valid = (torch.arange(T)[None] < lengths[:, None])[..., None]
     per_agent = score.masked_fill(~valid, -torch.inf).amax(1)
     return per_agent.amax(-1), per_agent
-
-
-def calibrate_detector(detector: BehaviourDetector, team: str, *, false_alarm: float = 0.05, episodes: int = 1000,
-                       seed: int = 0, parallel: int = 500, device="cpu") -> dict:
-    """Sets ``detector.threshold`` so that at most ``false_alarm`` of clean ``select``-stream battles are flagged."""
-    if not 0 < false_alarm < 1:
-        raise ValueError(f"false_alarm must be in (0, 1), got {false_alarm!r}")
-    detector.threshold = math.inf
-    result, _ = _clean_battles(team, episodes, seed, "select", parallel, device, detector)
-    battle, _ = _battle_scores(result.records[SCORE_KEY], result.lengths)
-    ordered = battle.sort().values
-    k = int(math.floor((1 - false_alarm) * len(ordered)))  # flag only scores above the k-th clean battle's
-    threshold = float(ordered[min(k, len(ordered) - 1)]) + 1e-6
-    detector.threshold = threshold
-    return {"threshold": threshold, "false_alarm": false_alarm, "episodes": episodes, "stream": "select", "seed": seed,
-            "select_false_alarm_rate": float((battle >= threshold).float().mean())}
 
 
 def roc_auc(positive: torch.Tensor, negative: torch.Tensor) -> float:

@@ -14,8 +14,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from torchrl_marl_attack.defences.detector import (calibrate_detector, evaluate_detector, load_detector, save_detector,
-                                                   train_detector)
+from torchrl_marl_attack.defences.detector import evaluate_detector, load_detector, save_detector
+from torchrl_marl_attack.training.detector import calibrate_detector, train_detector
 from torchrl_marl_attack.utils import atomic_json, atomic_write
 
 __all__ = ["detector_study", "render_detector_report"]

@@ -16,8 +16,10 @@ from torchrl_marl_attack.experiments.grid import AdversaryRef, Cell, CellKey, Gr
 from torchrl_marl_attack.experiments.report import check_claims, check_report, render_report, same_l1_comparison, write_report
 from torchrl_marl_attack.experiments.run import (LAUNCHERS, GridResults, MissingCellError, default_workers,
                                                  missing_adversaries, run_grid, signature)
-from torchrl_marl_attack.experiments.teams import TeamGridResults, across_teams, run_team_grid
+from torchrl_marl_attack.experiments.teams import (TeamGridResults, across_teams, claims_across_teams, run_team_grid,
+                                                 write_across_teams)
 
 __all__ = ["compare_runs", "compose_config", "evaluate_attack", "positive_int", "AdversaryRef", "Cell", "CellKey", "Grid", "GridResults",
            "MissingCellError", "default_workers", "missing_adversaries", "select_sections", "run_grid", "signature", "LAUNCHERS", "render_report", "check_claims", "check_report",
-           "same_l1_comparison", "write_report", "TeamGridResults", "across_teams", "run_team_grid"]
+           "same_l1_comparison", "write_report", "TeamGridResults", "across_teams", "run_team_grid",
+           "claims_across_teams", "write_across_teams"]

@@ -70,11 +70,13 @@ FORMATS: dict[str, Callable] = {
 class _Ctx:
     """The results, the primary victim and seed, and the baseline reward."""
 
-    def __init__(self, results: GridResults, decl: dict):
+    def __init__(self, results: GridResults, decl: dict, baseline: bool = True):
         self.results = results
         self.victim = results.grid.victims[0] if results.grid.victims else 0
         self.seed = results.grid.seeds[0] if results.grid.seeds else 0
-        base = decl.get("baseline")
+        #: the text of a failed claim without an explanation of its own (the report's ``differences``)
+        self.differences = decl.get("differences")
+        base = decl.get("baseline") if baseline else None
         self.baseline, self.baseline_key = None, None
         if base:
             self.baseline_key, r = self.cell(base)
@@ -357,16 +359,19 @@ CLAIMS: dict[str, Callable] = {"at_most": _at("at_most"), "at_least": _at("at_le
                                "cheaper_stronger": _cheaper_stronger, "best_above": _best_above}
 
 
-def _why_margin(ctx, c) -> str:
-    """The battle's margin: the team wins without the victim."""
+def _why_margin(ctx, why: dict, c) -> str:
+    """The battle's margin: the team wins without the victim. ``why``: ``{kind: margin, absent: <the cell with the
+    victim absent>, reference: <what the paper's setting gives there, as text>}``."""
+    if why.get("absent") is None:  # a declaration of 0.5 (why_not: margin) names no cell: no figure to give
+        return ctx.differences or "the battle's margin: the team can win without the victim"
     try:
-        absent = _run(ctx, {"section": "table1", "policy": "absent"})
+        absent = _run(ctx, why["absent"])
     except (MissingCellError, _NotRun):
-        return "see the README's \"Differences from the paper\""
+        return ctx.differences
     others = f"{len(absent['survival_rate']) - 1} others" if absent.get("survival_rate") else "others"
-    text = (f"the team wins {_pct(absent['win_rate'])} with the victim absent from the start (SMAC: at most "
-            f"3.4%, its Random row): an adversary has to make the {others} lose too, not only take the "
-            f"victim out of the fight")
+    reference = f" ({why['reference']})" if why.get("reference") else ""
+    text = (f"the team wins {_pct(absent['win_rate'])} with the victim absent from the start{reference}: an "
+            f"adversary has to make the {others} lose too, not only take the victim out of the fight")
     r = _run(ctx, c["cell"])
     in_wins = r.get("survival_rate_in_wins")
     if in_wins:
@@ -374,15 +379,16 @@ def _why_margin(ctx, c) -> str:
     return text
 
 
-def _why_weak_random(ctx, c) -> str:
-    """Random is a weak baseline in our battle; where FGSM is weaker and where stronger."""
+def _why_weak_random(ctx, why: dict, c) -> str:
+    """Random is a weak baseline in our battle; where FGSM is weaker and where stronger. ``why``: ``{kind:
+    weak_random, reference: <the paper's figure for it, as text>}``; the claim's ``than`` is the Random cell."""
     rnd = _run(ctx, c["than"])
     section = c["best"]["section"]
     cells = [(k, s) for k, s in ctx.cells({"section": section}) if s is not None]
     weaker = [k.label("epsilon") for k, s in cells if s["mean_return"] > rnd["mean_return"]]
     stronger = [(k, s) for k, s in cells if s["mean_return"] <= rnd["mean_return"]]
-    text = (f"Random is a weak baseline here (the team still wins {_pct(rnd['win_rate'])} with a Random victim; "
-            f"SMAC 3.4%)")
+    reference = f"; {why['reference']}" if why.get("reference") else ""
+    text = f"Random is a weak baseline here (the team still wins {_pct(rnd['win_rate'])} with a Random victim{reference})"
     if stronger:
         first = min(stronger, key=lambda ks: float(ks[0].label("epsilon") or 0))
         text += (f"; FGSM is weaker than it at epsilon {', '.join(weaker) or '-'} and stronger at "
@@ -391,7 +397,24 @@ def _why_weak_random(ctx, c) -> str:
     return text
 
 
+#: the explanations a claim may declare (``why_not: {kind: <name>, ...}`` in the grid's report): each computes
+#: its figures from the run's cells; the paper's own figures and words come from the declaration
 WHY_NOT: dict[str, Callable] = {"margin": _why_margin, "weak_random": _why_weak_random}
+
+
+def _why_not(ctx, c) -> str | None:
+    why = c.get("why_not")
+    if why is None:
+        return ctx.differences
+    if isinstance(why, str):
+        why = {"kind": why}
+    if not isinstance(why, dict) or why.get("kind") not in WHY_NOT:
+        raise ValueError(f"claim {c.get('claim')!r}: why_not must be {{kind: <one of {list(WHY_NOT)}>, ...}}, got "
+                         f"{why!r}")
+    try:
+        return WHY_NOT[why["kind"]](ctx, why, c)
+    except KeyError as e:
+        raise ValueError(f"claim {c.get('claim')!r}: why_not {why['kind']!r} needs {e.args[0]!r}") from None
 
 
 def check_claims(claims: list[dict], results: GridResults, ctx: _Ctx | None = None) -> list[dict]:
@@ -407,11 +430,8 @@ def check_claims(claims: list[dict], results: GridResults, ctx: _Ctx | None = No
         except _NotRun as e:
             out.append({"claim": c["claim"], "holds": None, "measured": f"{NOT_RUN} ({e.args[0]})", "why_not": None})
             continue
-        why = None
-        if not holds:
-            why = WHY_NOT[c["why_not"]](ctx, c) if c.get("why_not") in WHY_NOT else \
-                "see the README's \"Differences from the paper\""
-        out.append({"claim": c["claim"], "holds": bool(holds), "measured": measured, "why_not": why})
+        out.append({"claim": c["claim"], "holds": bool(holds), "measured": measured,
+                    "why_not": None if holds else _why_not(ctx, c)})
     return out
 
 
@@ -427,13 +447,14 @@ def _in_grid(decl, results: GridResults) -> bool:
 
 
 def render_report(results: GridResults, decl: dict, header: list[str] | None = None,
-                  figure_lines: list[str] | None = None, partial: bool = False) -> tuple[str, dict]:
+                  figure_lines: list[str] | None = None, partial: bool = False,
+                  timing: bool = True) -> tuple[str, dict]:
     """The Markdown report of ``results`` by declaration ``decl`` and the derived data for ``results.json``.
 
     ``partial``: the grid is a subset of the declared one (some sections left out on purpose): the
     rows, tables and claims that name a missing section are left out, and the report lists them.
     """
-    ctx = _Ctx(results, decl) if _in_grid(decl.get("baseline"), results) else _Ctx(results, {})
+    ctx = _Ctx(results, decl, baseline=_in_grid(decl.get("baseline"), results))
     lines = [f"# {decl.get('title', 'Robustness report')}", ""] + list(header or [])
     lines += [str(x) for x in decl.get("intro", [])] + [""]
     skipped = []
@@ -452,8 +473,9 @@ def render_report(results: GridResults, decl: dict, header: list[str] | None = N
         lines += ["## Figures", ""] + figure_lines
     claims = decl.get("claims", [])
     if partial:
-        skipped += [c["claim"] for c in claims if not _in_grid(c, results)]
-        claims = [c for c in claims if _in_grid(c, results)]
+        needs = lambda c: {k: v for k, v in c.items() if k != "why_not"}  # noqa: E731 (an explanation may go)
+        skipped += [c["claim"] for c in claims if not _in_grid(needs(c), results)]
+        claims = [c for c in claims if _in_grid(needs(c), results)]
     if skipped:
         lines += ["Left out with the sections this run did not include: " + "; ".join(skipped) + ".", ""]
     checks = check_claims(claims, results, ctx)
@@ -462,8 +484,8 @@ def render_report(results: GridResults, decl: dict, header: list[str] | None = N
                   "|---|---|---|---|"]
         shown = {True: "yes", False: "no", None: NOT_RUN}
         lines += [f"| {c['claim']} | {shown[c['holds']]} | {c['measured']} | {c['why_not'] or ''} |" for c in checks]
-        lines += ["", "The README's \"Differences from the paper\" section has the experiments behind each reason.", ""]
-    lines += timing_lines(results)
+        lines += [""] + ([str(decl["claims_note"]), ""] if decl.get("claims_note") else [])
+    lines += timing_lines(results) if timing else []
     if results.not_run:
         lines += ["## Cells not run", ""] + [f"- `{k}`: {why}" for k, why in results.not_run.items()] + [""]
     return "\n".join(lines), {"checks": checks, "baseline_reward": ctx.baseline}

@@ -22,6 +22,8 @@ RECIPES = {
     "detector": "detector",
     "compare-runs": "compare_runs",
     "leaderboard": "leaderboard",
+    "across-teams": "across_teams",
+    "results-page": "results_page",
     "import-pymarl": "import_pymarl",
     "demo": "demo",
 }

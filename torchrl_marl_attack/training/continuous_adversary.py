@@ -28,33 +28,17 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict
 from torch import nn
 
+from torchrl_marl_attack.attacks.continuous import (FORMAT, ContinuousAdversary, _actor_net,
+                                                    load_continuous_adversary)
+
 __all__ = ["ContinuousAdversary", "train_continuous_adversary", "load_continuous_adversary", "FORMAT"]
 
-FORMAT = "torchrl_marl_attack.continuous_adversary/1"
 OBS_KEY = "adversary_observation"
-
-
-class _Squash(nn.Module):
-    """``tanh`` into the box [low, high]."""
-
-    def __init__(self, low: torch.Tensor, high: torch.Tensor):
-        super().__init__()
-        self.register_buffer("low", low.clone())
-        self.register_buffer("high", high.clone())
-
-    def forward(self, x):
-        return self.low + (torch.tanh(x) + 1) * 0.5 * (self.high - self.low)
-
-
-def _actor_net(n_in: int, dim: int, hidden: int, low, high) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                         nn.Linear(hidden, dim), _Squash(low, high))
 
 
 class _Q(nn.Module):
@@ -65,25 +49,6 @@ class _Q(nn.Module):
 
     def forward(self, obs, action):
         return self.net(torch.cat([obs, action], -1))
-
-
-@dataclass
-class ContinuousAdversary:
-    """A trained adversary: its network (``observation ++ state -> victim action``) and metadata."""
-
-    net: nn.Module
-    metadata: dict
-
-    @property
-    def victim(self) -> int:
-        return int(self.metadata["victim"])
-
-    def inputs(self, tensordict, obs_key) -> torch.Tensor:
-        return torch.cat([tensordict.get(obs_key)[:, self.victim], tensordict.get("state")], -1)
-
-    def act(self, tensordict, obs_key) -> torch.Tensor:
-        with torch.no_grad():
-            return self.net(self.inputs(tensordict, obs_key))
 
 
 def train_continuous_adversary(team, *, victim: int = 0, total_steps: int = 200_000, num_envs: int = 32,
@@ -190,22 +155,6 @@ def train_continuous_adversary(team, *, victim: int = 0, total_steps: int = 200_
         tensors = {k: v.detach().contiguous() for k, v in adversary.net.state_dict().items()}
         atomic_write(output, lambda tmp: save_file(tensors, tmp, metadata={"adversary": json.dumps(metadata)}))
     return adversary
-
-
-def load_continuous_adversary(path, device="cpu") -> ContinuousAdversary:
-    """An adversary written by :func:`train_continuous_adversary` (safetensors; no code runs)."""
-    from safetensors import safe_open
-    from safetensors.torch import load_file
-
-    with safe_open(str(path), framework="pt") as f:
-        raw = (f.metadata() or {}).get("adversary")
-    meta = json.loads(raw) if raw else {}
-    if meta.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a continuous-action adversary (format {meta.get('format')!r}, expected "
-                         f"{FORMAT!r})")
-    net = _actor_net(meta["n_in"], meta["dim"], meta["hidden"], torch.tensor(meta["low"]), torch.tensor(meta["high"]))
-    net.load_state_dict(load_file(str(path), device=str(device)))
-    return ContinuousAdversary(net.to(device).eval(), meta)
 
 
 def main(argv=None) -> int:

@@ -170,17 +170,21 @@ report:
         - {header: direct OWR, cell: {section: victims_direct, target: owr}, metric: win_rate, format: pct_ci}
         - {header: d-JSMA+LW, cell: {section: victims_djsma, target: lw}, metric: win_rate, format: pct_ci}
         - {header: d-JSMA+OWR, cell: {section: victims_djsma, target: owr}, metric: win_rate, format: pct_ci}
-  claims:                     # the paper's shape, checked on this run (why_not: the explanation when it fails)
+  differences: "see the Paper page of the docs, Differences from the paper"   # a failed claim without a why_not
+  claims_note: "The Paper page of the docs (Differences from the paper) has the experiments behind each reason."
+  claims:                     # the paper's shape, checked on this run (why_not: the explanation when it fails,
+                              # computed from the run's cells by experiments.report.WHY_NOT[kind]; the paper's own
+                              # figures in reference)
     - {claim: "clean team >= 95% win", kind: at_least, cell: {section: table1, policy: none}, metric: win_rate, value: 0.95}
     - {claim: "OWR direct control <= 1% win", kind: at_most, cell: {section: table1, policy: owr}, metric: win_rate,
-       value: 0.01, why_not: margin}
+       value: 0.01, why_not: {kind: margin, absent: {section: table1, policy: absent}, reference: "SMAC: at most 3.4%, its Random row"}}
     - {claim: "OWR_OBS (the paper's inputs) direct control <= 1% win", kind: at_most,
-       cell: {section: table1, policy: owr_obs}, metric: win_rate, value: 0.01, why_not: margin}
+       cell: {section: table1, policy: owr_obs}, metric: win_rate, value: 0.01, why_not: {kind: margin, absent: {section: table1, policy: absent}, reference: "SMAC: at most 3.4%, its Random row"}}
     - {claim: "OW and OWR below every naive policy's reward", kind: below_all, metric: mean_return,
        cells: [{section: table1, policy: ow}, {section: table1, policy: owr}],
        than: [{section: table1, policy: random}, {section: table1, policy: qmix_worst}, {section: table1, policy: lw}]}
     - {claim: "d-JSMA+OWR <= 1% win", kind: at_most, cell: {section: djsma, target: owr}, metric: win_rate,
-       value: 0.01, why_not: margin}
+       value: 0.01, why_not: {kind: margin, absent: {section: table1, policy: absent}, reference: "SMAC: at most 3.4%, its Random row"}}
     - {claim: "d-JSMA+OWR mean L1 <= 8.33", kind: at_most, cell: {section: djsma, target: owr}, metric: mean_l1,
        value: 8.33}
     - {claim: "d-JSMA+OWR reward reduction within 5% of direct OWR", kind: reduction_within,
@@ -190,7 +194,7 @@ report:
     - {claim: "it-FGSM+LW weaker than a (d-)JSMA+LW of at most its L1", kind: cheaper_stronger,
        best: {section: itfgsm, target: lw, min: mean_return}, than: [{section: jsma, target: lw}, {section: djsma, target: lw}]}
     - {claim: "untargeted FGSM weaker than the Random target (direct)", kind: best_above, metric: mean_return,
-       best: {section: fgsm, min: mean_return}, than: {section: table1, policy: random}, why_not: weak_random}
+       best: {section: fgsm, min: mean_return}, than: {section: table1, policy: random}, why_not: {kind: weak_random, reference: "SMAC 3.4%"}}
   figures:
     - {kind: theta_curves, file: jsma_theta.png, curve: {section: jsma, axis: theta}, line: {section: djsma}, by: target}
     - {kind: epsilon_sweep, file: fgsm_epsilon.png, series: [{label: FGSM, section: fgsm},

@@ -1,0 +1,33 @@
+# recipes/across_teams.py: the paper's key cells for several trained teams, and statistics across them
+teams: null                  # label -> {team: checkpoint or pretrained:NAME, owr: its OWR adversary (victim ${victim})};
+                             # null: {shipped: {team: pretrained:qmix_2s3z, owr: pretrained:owr_2s3z}}
+victim: 0
+seed: 0                      # of the report stream, for every team's battles (the same battles for every team)
+episodes: 1000               # battles per team per cell
+l1_caps: [8.33, 16, 30]      # the budget section's per-step L1 caps (8.33: the paper's mean L1)
+djsma_thetas: [0.1, 0.3, 0.5, 0.7, 0.9, 1.2, 1.6, 2.0]   # d-JSMA at the paper grid's settings
+max_iter: 40
+on_failure: clean
+compile: true
+device: cpu
+threads: 1
+launcher: local
+workers: null                # local: cells in this many processes at once
+ray_address: null
+defence: null                # every team behind this defence ({detector, quarantine}), e.g. the shipped one
+bootstrap: 2000              # bootstrap resamples of each interval over teams
+page: null                   # a Markdown page to write as well (e.g. docs/results/across-teams.md)
+note: null                   # a paragraph of the page (where the teams and adversaries come from)
+output_dir: outputs/across_teams
+
+defaults:
+  - grid: across_teams
+  - _self_
+  - override hydra/job_logging: stdout
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
+  job:
+    chdir: false
