@@ -30,6 +30,9 @@ nav:
   - Getting started: getting-started.md
   - Tutorials:
       - Attack your TorchRL team: tutorials/attack-your-torchrl-team.md
+      - Add a crafter: tutorials/add-a-crafter.md
+      - Add a loss: tutorials/add-a-loss.md
+      - Add a task: tutorials/add-a-task.md
   - Guide:
       - Reproducing the paper: guide/paper.md
       - Teams (bring your own, any env): guide/teams.md
