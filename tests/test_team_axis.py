@@ -120,7 +120,12 @@ def test_the_leaderboard_takes_the_worst_cell_of_each_threat_model():
     assert strong["worst"]["direct"]["cell"] == "d/owr" and strong["worst"]["white-box, L1 <= 30"]["score"] == 0.4
     assert strong["worst"]["query-only"]["score"] == 0.6 and "white-box, L1 <= 16" not in strong["worst"]
     page = render_leaderboard(rows, "cmd", {"strong": "a.json", "weak": "b.json"})
-    assert "| strong | 90.0%" in page and "`d/owr`" in page
+    assert "| strong<br>one adversary | 90.0%" in page and "`d/owr`" in page
+    # one team against adversaries of several training seeds: the row is the worst over all of them
+    seeds = leaderboard({"t": [runs["strong"], {"cells": [cell("clean", "none", 0.5), cell("d/owr", "direct", 0.02)]}]})
+    assert seeds[0]["runs"] == 2 and seeds[0]["clean"]["score"] == 0.9  # the first run's clean team
+    assert seeds[0]["worst"]["direct"] == {"score": 0.02, "ci95": [0.01, 0.03], "cell": "run 2: d/owr"}
+    assert "worst of 2 adversaries" in render_leaderboard(seeds, "cmd", {"t": "a.json`<br>`b.json"})
     with pytest.raises(ValueError, match="no clean cell"):
         leaderboard({"x": {"cells": [cell("d", "direct", 0.1)]}})
 
@@ -136,7 +141,7 @@ def test_tma_leaderboard_writes_the_page_and_its_json(tmp_path):
                                                   "mean_return": 0.1}}]}
     (tmp_path / "r.json").write_text(json.dumps(run))
     assert main(["leaderboard", f"mine={tmp_path / 'r.json'}", "--out", str(tmp_path / "lb.md")]) == 0
-    assert "| mine | 90.0%" in (tmp_path / "lb.md").read_text()
+    assert "| mine<br>one adversary | 90.0%" in (tmp_path / "lb.md").read_text()
     assert json.loads((tmp_path / "lb.json").read_text())[0]["worst"]["direct"]["score"] == 0.2
 
 

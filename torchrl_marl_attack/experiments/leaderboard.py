@@ -11,10 +11,13 @@ score is the win rate where the task has one, else the mean return. The threat m
 * ``query-only``: observation attacks with values only (``access="queries"``).
 
 A threat model with no cell in a run is ``-`` there: worst cases are over what each run measured, and the page
-names each row's run. A run whose adversaries are one per team (not the worst of several training seeds) says so in
-its row's note.
+names each row's run. A row may be several runs of one team, each with an adversary of another training seed
+(``LABEL=a/results.json+b/results.json``): its worst case is over all of them (an adaptive attack's strength is the
+best of its training runs), its clean score the first run's, and the row says how many adversaries it took the worst
+of; a row of one run says it uses one adversary.
 
     tma leaderboard LABEL=RUN/results.json ... --out leaderboard.md   # or python -m torchrl_marl_attack.experiments.leaderboard
+    tma leaderboard shipped=seed0/results.json+seed1/results.json+seed2/results.json --out leaderboard.md
 """
 
 from __future__ import annotations
@@ -61,13 +64,20 @@ def leaderboard(runs: dict[str, dict]) -> list[dict]:
     worst cell (``{"score", "ci95", "cell"}``), sorted by the worst case over every threat model, most robust first."""
     rows = []
     for label, results in runs.items():
+        several = list(results) if isinstance(results, (list, tuple)) else [results]
+        if not several:
+            raise ValueError(f"row {label!r} has no run")
+        results = several[0]
         cells = [c for c in results["cells"] if c.get("summary")]
+        for i, other in enumerate(several[1:], start=2):  # the same team against other adversaries: their cells too
+            cells += [{**c, "path": f"run {i}: {c['path']}"} for c in other["cells"] if c.get("summary")
+                      and threat_model_of(c["summary"]) is not None]
         clean = [c for c in cells if c["summary"].get("attack") == "none"]
         if not clean:
             raise ValueError(f"run {label!r} has no clean cell (attack 'none'); a leaderboard row needs one")
         metric, value, ci = _score(clean[0]["summary"])
         row = {"team": label, "metric": metric, "clean": {"score": value, "ci95": ci, "cell": clean[0]["path"]},
-               "defence": (results.get("meta") or {}).get("defence"), "worst": {}}
+               "defence": (results.get("meta") or {}).get("defence"), "runs": len(several), "worst": {}}
         for c in cells:
             threat = threat_model_of(c["summary"])
             if threat is None:
@@ -110,7 +120,9 @@ def render_leaderboard(rows: list[dict], command: str, sources: dict[str, str], 
                   "|---|---|" + "---|" * len(threats) + "---|"]
         for r in part:
             defence = " (behind its detector and quarantine)" if r.get("defence") else ""
-            lines.append(f"| {r['team']}{defence} | {_fmt(metric, r['clean'])} | "
+            runs = r.get("runs", 1)
+            seeds = f"<br>worst of {runs} adversaries (training seeds)" if runs > 1 else "<br>one adversary"
+            lines.append(f"| {r['team']}{defence}{seeds} | {_fmt(metric, r['clean'])} | "
                          + " | ".join(_fmt(metric, r["worst"].get(t)) for t in threats)
                          + f" | `{sources[r['team']]}` |")
         lines.append("")
@@ -119,7 +131,8 @@ def render_leaderboard(rows: list[dict], command: str, sources: dict[str, str], 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="A robustness leaderboard from finished runs' results.json")
-    parser.add_argument("runs", nargs="+", help="LABEL=path/to/results.json (or a path: its folder's name labels it)")
+    parser.add_argument("runs", nargs="+", help="LABEL=path/to/results.json (or a path: its folder's name labels it); "
+                                                "LABEL=a.json+b.json: one team against several adversaries, the worst")
     parser.add_argument("--out", type=Path, required=True, help="the Markdown page")
     parser.add_argument("--json", type=Path, default=None, help="the rows as JSON (default: beside the page)")
     parser.add_argument("--note", default=None, help="a paragraph under the intro (where the runs come from)")
@@ -131,7 +144,9 @@ def main(argv=None) -> int:
         label, path = item.split("=", 1) if "=" in item else (Path(item).parent.name, item)
         if label in runs:
             raise SystemExit(f"leaderboard: run label {label!r} given twice")
-        runs[label], sources[label] = json.loads(Path(path).read_text()), path
+        paths = path.split("+")
+        runs[label] = [json.loads(Path(p).read_text()) for p in paths]
+        sources[label] = path.replace("+", "`<br>`")
     rows = leaderboard(runs)
     import shlex
 
