@@ -53,4 +53,5 @@ nav:
   - Architecture: architecture.md
   - API reference: reference/api.md
   - Shipped checkpoints: reference/checkpoints.md
+  - Registries: reference/registries.md
   - Known gaps: known-gaps.md

@@ -51,3 +51,11 @@ def test_the_checkpoints_page_is_the_manifest():
     from torchrl_marl_attack.pretrained import manifest_markdown
 
     assert (DOCS / "reference" / "checkpoints.md").read_text() == manifest_markdown()
+
+
+def test_the_registries_page_is_the_registries():
+    """The docs' list of every extension point's entries and options is read from the registries (a crafter, a
+    timing, ... registered or changed in the code changes the page, or this test fails)."""
+    from torchrl_marl_attack.registry import registries_markdown
+
+    assert (DOCS / "reference" / "registries.md").read_text() == registries_markdown()

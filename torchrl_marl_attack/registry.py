@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-__all__ = ["Registry", "RegistryNames", "RegistryOptions"]
+__all__ = ["Registry", "RegistryNames", "RegistryOptions", "registries", "registries_markdown"]
 
 
 class Registry:
@@ -125,3 +125,44 @@ class RegistryOptions(Mapping):
 
     def __len__(self) -> int:
         return len(self._registry.names())
+
+
+def registries() -> dict[str, tuple[Registry, str]]:
+    """Every extension point's registry, by title, with the function that registers into it."""
+    from torchrl_marl_attack.attacks.access import ACCESS_REGISTRY
+    from torchrl_marl_attack.attacks.crafters import CRAFTER_REGISTRY
+    from torchrl_marl_attack.attacks.factory import TARGET_REGISTRY
+    from torchrl_marl_attack.attacks.timing import TIMING_REGISTRY
+    from torchrl_marl_attack.defences.defence import MITIGATION_REGISTRY
+    from torchrl_marl_attack.envs.tasks import TASK_FAMILY_REGISTRY
+    from torchrl_marl_attack.objectives import ADVERSARY_LOSSES, TEAM_LOSSES
+    from torchrl_marl_attack.teams.resolve import TEAM_FORMAT_REGISTRY
+
+    return {"Crafters (step 2)": (CRAFTER_REGISTRY, "attacks.register_crafter"),
+            "Target policies (step 1)": (TARGET_REGISTRY, "attacks.register_target"),
+            "Access modes": (ACCESS_REGISTRY, "attacks.access.register_access"),
+            "Timings": (TIMING_REGISTRY, "attacks.timing.register_timing"),
+            "Mitigations (what a detector's flag does)": (MITIGATION_REGISTRY, "defences.register_mitigation"),
+            "Task families": (TASK_FAMILY_REGISTRY, "envs.tasks.register_task_family"),
+            "Team file formats": (TEAM_FORMAT_REGISTRY, "teams.register_team_format"),
+            "Adversary losses": (ADVERSARY_LOSSES, "objectives.register_adversary_loss"),
+            "Team losses": (TEAM_LOSSES, "objectives.register_team_loss")}
+
+
+def registries_markdown() -> str:
+    """The docs page of every registry's entries and their options with defaults, read from the registries
+    (``docs/reference/registries.md``; a test keeps the two equal)."""
+    lines = ["# Registries", "",
+             "Generated from the registries themselves by `python -c \"import sys; from torchrl_marl_attack.registry "
+             "import registries_markdown as m; sys.stdout.write(m())\" > docs/reference/registries.md`: each extension point's names and each entry's "
+             "options with their defaults (`null`: no default value). Every crafter also takes the budgets `max_l0`, "
+             "`max_l1`, `max_linf` and `continuous_only`; every scheduled timing its budget `fraction`. Add one with the function named under each title "
+             "(see [Extending](../guide/extending.md) and the tutorials).", ""]
+    for title, (registry, how) in registries().items():
+        lines += [f"## {title}", "", f"`torchrl_marl_attack.{how}`", "", "| name | options (defaults) |", "|---|---|"]
+        for name in registry.names():
+            options = registry.options(name)
+            shown = ", ".join(f"`{k}`: `{'null' if v is None else v}`" for k, v in options.items()) or "-"
+            lines.append(f"| `{name}` | {shown} |")
+        lines.append("")
+    return "\n".join(lines).rstrip("\n") + "\n"
