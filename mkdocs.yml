@@ -47,6 +47,7 @@ nav:
   - Results:
       - Leaderboard: results/leaderboard.md
       - The paper's tables: results/paper.md
+      - Across teams: results/across-teams.md
       - Teams trained by TorchRL: results/torchrl-teams.md
       - A continuous-action team: results/continuous-team.md
       - Speed: results/speed.md

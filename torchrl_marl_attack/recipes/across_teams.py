@@ -55,8 +55,9 @@ def across_teams_run(cfg: DictConfig) -> dict:
     for label, r in results.teams.items():  # each team's own report and results.json (the leaderboard reads them)
         write_report(r, grid.report, Path(cfg.output_dir) / "teams" / label, command=f"{command}  # team {label}",
                      stream=REPORT_STREAM, device=cfg.device, threads=int(cfg.threads), figures=False)
+    note = Path(cfg.note_file).read_text().strip() if cfg.get("note_file") else cfg.get("note")
     data = write_across_teams(results, cfg.output_dir, command=command, reps=int(cfg.bootstrap), page=cfg.page,
-                              note=cfg.get("note"))
+                              note=note)
     print(f"\nwrote {Path(cfg.output_dir) / 'ACROSS_TEAMS.md'} in {(time.perf_counter() - start) / 60:.1f} min")
     return data
 

@@ -18,6 +18,7 @@ defence: null                # every team behind this defence ({detector, quaran
 bootstrap: 2000              # bootstrap resamples of each interval over teams
 page: null                   # a Markdown page to write as well (e.g. docs/results/across-teams.md)
 note: null                   # a paragraph of the page (where the teams and adversaries come from)
+note_file: null              # ... or read from this file (a long paragraph, past Hydra's override syntax)
 output_dir: outputs/across_teams
 
 defaults:
