@@ -136,7 +136,10 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="the Markdown page")
     parser.add_argument("--json", type=Path, default=None, help="the rows as JSON (default: beside the page)")
     parser.add_argument("--note", default=None, help="a paragraph under the intro (where the runs come from)")
+    parser.add_argument("--note-file", type=Path, default=None, help="... read from this file")
     args = parser.parse_args(argv)
+    if args.note_file is not None:
+        args.note = args.note_file.read_text().strip()
     from torchrl_marl_attack.utils import atomic_json, atomic_write
 
     runs, sources = {}, {}
