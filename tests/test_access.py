@@ -119,9 +119,13 @@ def test_access_needs_a_crafter_and_appears_in_the_spec_only_when_set():
     assert check_access_options("queries", {})["estimator"] == "spsa"
 
 
-def test_a_query_only_cell_counts_its_queries_within_the_budget():
+@pytest.mark.parametrize("estimator", [{"estimator": "spsa", "directions": 4}, {"estimator": "zoo"}],
+                         ids=["spsa", "zoo"])
+def test_a_query_only_cell_counts_its_queries_within_the_budget(estimator):
+    """Through the spec and a battle, for both estimators (zoo with spsa's default 'directions' filled in was once
+    refused at the first battle, after the spec's checks had passed)."""
     spec = AttackSpec("perturb", target="lw", crafter="djsma", crafter_options={"thetas": [0.5, 2.0], "max_iter": 4},
-                      access="queries", access_options={"estimator": "spsa", "directions": 4, "max_queries": 30})
+                      access="queries", access_options={**estimator, "max_queries": 30})
     s = evaluate_attack(spec, "pretrained:qmix_2s3z", episodes=3, seed=0, threads=1)
     assert 1 <= s["mean_queries"] <= s["max_queries"] <= 30
     assert s["access"] == "queries" and s["access_options"]["max_queries"] == 30

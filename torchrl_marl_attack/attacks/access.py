@@ -485,8 +485,11 @@ class QueriesAccess(AccessMode):
             raise ValueError(f"access option seed must be an integer, got {out['seed']!r}")
 
     def bind(self, team, env, victim: int, crafter, device) -> AccessBinding:
+        # only what differs from the defaults, as a user would give it: QueryAccess checks and fills in again, and
+        # a default filled in for one estimator (spsa's 'directions') must not read as given to another (zoo)
+        given = {k: v for k, v in self.config.items() if v != self.options.get(k)}
         return AccessBinding(lambda agent: QueryAccess(_white_box(team, agent), feature_mask=crafter.feature_mask,
-                                                       **self.config))
+                                                       **given))
 
 
 @register_access
