@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["atomic_write", "atomic_torch_save", "atomic_json", "keep_freed_memory"]
+__all__ = ["atomic_write", "atomic_torch_save", "atomic_json", "read_json", "keep_freed_memory"]
 
 
 def atomic_write(path, write) -> None:
@@ -42,6 +42,25 @@ def atomic_json(obj, path, indent: int = 2) -> None:
             json.dump(obj, f, indent=indent)
 
     atomic_write(path, write)
+
+
+def read_json(path):
+    """A JSON file, or a gzip-compressed one (``.gz``: how the docs keep a run's ``results.json`` beside its page).
+
+    Example:
+        >>> import gzip, json, tempfile, os
+        >>> path = os.path.join(tempfile.mkdtemp(), "results.json.gz")
+        >>> open(path, "wb").write(gzip.compress(json.dumps({"cells": []}).encode(), mtime=0)) > 0
+        True
+        >>> read_json(path)
+        {'cells': []}
+    """
+    path = Path(path)
+    if path.suffix == ".gz":
+        import gzip
+
+        return json.loads(gzip.decompress(path.read_bytes()).decode())
+    return json.loads(path.read_text())
 
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)

@@ -12,7 +12,6 @@ the versions. No figure is typed by hand: a page changes only when its run does:
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 from pathlib import Path
@@ -21,7 +20,7 @@ from torchrl_marl_attack.experiments.grid import Cell, CellKey, Grid
 from torchrl_marl_attack.experiments.report import render_report, shown_path
 from torchrl_marl_attack.experiments.run import GridResults
 
-__all__ = ["results_from_json", "render_results_page", "main"]
+__all__ = ["results_from_json", "render_results_page", "render_page_command", "main"]
 
 
 def _key(d: dict) -> CellKey:
@@ -91,23 +90,40 @@ def render_results_page(data: dict, source: str, command: str, title: str | None
     return text
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description="A documentation page from a finished run's results.json")
-    parser.add_argument("results", help="the run's results.json (tma paper, tma robustness, run_grid + write_report)")
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tma results-page",
+                                     description="A documentation page from a finished run's results.json")
+    parser.add_argument("results", help="the run's results.json, or the same gzip-compressed (.json.gz) "
+                        "(tma paper, tma robustness, run_grid + write_report)")
     parser.add_argument("--out", type=Path, required=True, help="the Markdown page")
     parser.add_argument("--title", default=None, help="the page's title (default: the report's)")
     parser.add_argument("--note", default=None, help="a paragraph under the header (where the run comes from)")
-    args = parser.parse_args(argv)
-    from torchrl_marl_attack.utils import atomic_write
+    return parser
 
+
+def render_page_command(argv: list[str]) -> tuple[Path, str]:
+    """The page that ``tma results-page ARGV`` writes, and its text, without writing it.
+
+    The page's header names the command, so a page whose ``results.json`` is kept (``docs/results/*.json``) can be
+    checked against its source: the command is read back from the page and rendered again (``tests/test_docs``).
+    """
+    args = _parser().parse_args(argv)
     path = Path(args.results)
     if not path.is_file():
         raise SystemExit(f"results-page: {path} is not a file")
-    data = json.loads(path.read_text())
-    command = "tma results-page " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
-    text = render_results_page(data, args.results, command, title=args.title, note=args.note)
-    atomic_write(args.out, lambda tmp: Path(tmp).write_text(text))
-    print(f"wrote {args.out} ({len(text.splitlines())} lines)")
+    from torchrl_marl_attack.utils import read_json
+
+    data = read_json(path)
+    command = "tma results-page " + " ".join(shlex.quote(a) for a in argv)
+    return args.out, render_results_page(data, args.results, command, title=args.title, note=args.note)
+
+
+def main(argv=None) -> int:
+    from torchrl_marl_attack.utils import atomic_write
+
+    out, text = render_page_command(list(argv if argv is not None else sys.argv[1:]))
+    atomic_write(out, lambda tmp: Path(tmp).write_text(text))
+    print(f"wrote {out} ({len(text.splitlines())} lines)")
     return 0
 
 

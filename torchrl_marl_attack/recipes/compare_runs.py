@@ -8,23 +8,29 @@ A Hydra front over :func:`torchrl_marl_attack.experiments.compare_runs`.
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_marl_attack.experiments import compare_runs
+from torchrl_marl_attack.experiments.compare import compare_page
 from torchrl_marl_attack.utils import atomic_write
 
 
 @hydra.main(config_path="config", config_name="compare_runs", version_base=None)
 def main(cfg: DictConfig) -> None:
     runs = OmegaConf.to_container(cfg.runs, resolve=True) if cfg.runs is not None else {}
-    table = compare_runs(runs, metric=cfg.metric, title=cfg.title)
-    if cfg.output:
+    if cfg.output:  # a page: its header names this command, so that it can be rendered again from the same runs
+        command = "tma compare-runs " + " ".join(shlex.quote(o) for o in HydraConfig.get().overrides.task)
+        table = compare_page(runs, metric=cfg.metric, title=cfg.title, note=cfg.get("note"), command=command)
         atomic_write(cfg.output, lambda tmp: Path(tmp).write_text(table))
         print(f"wrote {cfg.output}")
+    else:
+        table = compare_runs(runs, metric=cfg.metric, title=cfg.title)
     print(table)
 
 

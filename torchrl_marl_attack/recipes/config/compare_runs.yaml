@@ -2,7 +2,8 @@
 runs: null                  # {column label: output_dir of a finished grid}
 metric: win_rate            # a summary field of the cells (rates get their 95% interval)
 title: null
-output: null                # a Markdown file to write (atomically); null: print only
+note: null                  # a paragraph under the page's header (output only): where the runs come from
+output: null                # a Markdown page to write (atomically; its header names this command); null: print the table
 
 defaults:
   - _self_
