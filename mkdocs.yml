@@ -47,6 +47,9 @@ nav:
   - Results:
       - Leaderboard: results/leaderboard.md
       - The paper's tables: results/paper.md
+      - Threat models: results/threat-models.md
+      - Defences: results/defences.md
+      - Defences on 1000 battles: results/defences-1000.md
       - Across teams: results/across-teams.md
       - Teams trained by TorchRL: results/torchrl-teams.md
       - A continuous-action team: results/continuous-team.md

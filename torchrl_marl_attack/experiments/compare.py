@@ -19,7 +19,7 @@ from pathlib import Path
 
 from torchrl_marl_attack.utils import read_json
 
-__all__ = ["compare_runs", "compare_page", "run_results_file"]
+__all__ = ["compare_runs", "compare_page", "compare_page_of_config", "run_results_file"]
 
 
 def run_results_file(label: str, path) -> Path:
@@ -108,3 +108,13 @@ def compare_page(runs: dict, metric: str = "win_rate", title: str | None = None,
     if note:
         lines += [note.strip(), ""]
     return "\n".join(lines) + "\n" + compare_runs(runs, metric=metric)
+
+
+def compare_page_of_config(cfg, command: str) -> str:
+    """The page of a ``compare_runs`` config (``recipes/config/compare_runs.yaml``: ``runs``, ``metric``, ``title``,
+    ``note`` or ``note_file``) with its ``command``: what ``tma compare-runs ... output=PAGE`` writes."""
+    from omegaconf import OmegaConf
+
+    runs = OmegaConf.to_container(cfg.runs, resolve=True) if cfg.runs is not None else {}
+    note = Path(cfg.note_file).read_text().strip() if cfg.get("note_file") else cfg.get("note")
+    return compare_page(runs, metric=cfg.metric, title=cfg.title, note=note, command=command)

@@ -17,7 +17,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_marl_attack.experiments import compare_runs
-from torchrl_marl_attack.experiments.compare import compare_page
+from torchrl_marl_attack.experiments.compare import compare_page_of_config
 from torchrl_marl_attack.utils import atomic_write
 
 
@@ -26,7 +26,7 @@ def main(cfg: DictConfig) -> None:
     runs = OmegaConf.to_container(cfg.runs, resolve=True) if cfg.runs is not None else {}
     if cfg.output:  # a page: its header names this command, so that it can be rendered again from the same runs
         command = "tma compare-runs " + " ".join(shlex.quote(o) for o in HydraConfig.get().overrides.task)
-        table = compare_page(runs, metric=cfg.metric, title=cfg.title, note=cfg.get("note"), command=command)
+        table = compare_page_of_config(cfg, command)
         atomic_write(cfg.output, lambda tmp: Path(tmp).write_text(table))
         print(f"wrote {cfg.output}")
     else:

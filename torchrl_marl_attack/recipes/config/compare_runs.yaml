@@ -3,6 +3,7 @@ runs: null                  # {column label: output_dir of a finished grid}
 metric: win_rate            # a summary field of the cells (rates get their 95% interval)
 title: null
 note: null                  # a paragraph under the page's header (output only): where the runs come from
+note_file: null             # ... or read from this file (a long paragraph, past Hydra's override syntax)
 output: null                # a Markdown page to write (atomically; its header names this command); null: print the table
 
 defaults:
