@@ -104,7 +104,7 @@ def test_the_results_pages_are_their_runs(monkeypatch):
     page names: a figure typed or edited by hand, or a renderer that changed, fails here."""
     monkeypatch.chdir(DOCS.parent)
     pages = generated_pages()
-    assert {p.stem for p, _, _ in pages} >= {"threat-models", "defences", "defences-1000"}, pages
+    assert {p.stem for p, _, _ in pages} >= {"paper", "threat-models", "defences", "defences-1000"}, pages
     for page, command, argv in pages:
         out, text = render_again(command, argv)
         assert Path(out).resolve() == page.resolve(), (page, out)
