@@ -61,7 +61,6 @@ def test_the_registries_page_is_the_registries():
     assert (DOCS / "reference" / "registries.md").read_text() == registries_markdown()
 
 
-
 def generated_pages() -> list[tuple[Path, str, list[str]]]:
     """The results pages generated from run files kept in ``docs/results/`` (by ``tma results-page`` or ``tma
     compare-runs``), with the command and its arguments as each page's header names them."""

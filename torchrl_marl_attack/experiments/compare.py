@@ -93,7 +93,6 @@ def compare_runs(runs: dict, metric: str = "win_rate", title: str | None = None)
     return "\n".join(lines) + "\n"
 
 
-
 def compare_page(runs: dict, metric: str = "win_rate", title: str | None = None, note: str | None = None,
                  command: str | None = None) -> str:
     """:func:`compare_runs` as a documentation page: a title, the command that made it, a note, the table.

@@ -23,13 +23,13 @@ from torchrl_marl_attack.utils import atomic_write
 
 @hydra.main(config_path="config", config_name="compare_runs", version_base=None)
 def main(cfg: DictConfig) -> None:
-    runs = OmegaConf.to_container(cfg.runs, resolve=True) if cfg.runs is not None else {}
     if cfg.output:  # a page: its header names this command, so that it can be rendered again from the same runs
         command = "tma compare-runs " + " ".join(shlex.quote(o) for o in HydraConfig.get().overrides.task)
         table = compare_page_of_config(cfg, command)
         atomic_write(cfg.output, lambda tmp: Path(tmp).write_text(table))
         print(f"wrote {cfg.output}")
     else:
+        runs = OmegaConf.to_container(cfg.runs, resolve=True) if cfg.runs is not None else {}
         table = compare_runs(runs, metric=cfg.metric, title=cfg.title)
     print(table)
 
