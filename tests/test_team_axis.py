@@ -180,21 +180,31 @@ def test_tma_across_teams_runs_the_key_cells_for_every_team_and_writes_the_page(
     teams = f"teams={{a: {{team: '{team_a}', owr: '{advs_a['owr']}'}}, b: {{team: '{team_b}', owr: '{advs_b['owr']}'}}}}"
     out = tmp_path / "out"
     small = ["episodes=2", "l1_caps=[8.33]", "djsma_thetas=[0.3,0.9]", "max_iter=4", "compile=false", "workers=1",
+             "query_thetas=[0.9]", "query_max_iter=2", "spsa_directions=4", "reuse=2", "max_queries=12",
              "bootstrap=200", f"output_dir={out}", f"page={tmp_path / 'page.md'}"]
     data = across_teams_run(compose_config(str(config_dir()), "across_teams", [teams, *small]))
     assert data["teams"] == ["a", "b"]
     cells = {r["path"] for r in data["rows"]["win_rate"]}
     assert cells == {"direct/policy=none/v0-s0", "direct/policy=absent/v0-s0", "direct/policy=lw/v0-s0",
                      "direct/policy=owr/v0-s0", "djsma/target=lw/v0-s0", "djsma/target=owr/v0-s0",
-                     "budget/max_l1=8.33/v0-s0"}
+                     "budget/max_l1=8.33/v0-s0", "queries/v0-s0"}
     assert all(set(r["teams"]) == {"a", "b"} for r in data["rows"]["mean_return"])
     claims = {c["claim"]: c for c in data["claims"]}
     assert set(claims["clean team >= 95% win"]["per_team"]) == {"a", "b"}
     page = (tmp_path / "page.md").read_text()
     assert "| `djsma/target=owr/v0-s0` |" in page and "## The paper's claims across teams" in page
+    assert "](page-spread.png)" in page and (tmp_path / "page-spread.png").stat().st_size > 1000  # the spread figure
+    from torchrl_marl_attack.experiments.teams import render_across_teams
+
+    kept = json.loads((out / "across_teams.json").read_text())  # the page is a function of its JSON
+    assert render_across_teams(kept, figure="page-spread.png") == page
     assert json.loads((out / "marl_eval.json").read_text())["3m"]["budget/max_l1=8.33/v0-s0"]["team"].keys() == {"a", "b"}
     team_report = json.loads((out / "teams" / "b" / "results.json").read_text())
     assert {c["path"] for c in team_report["cells"]} == cells
+    from torchrl_marl_attack.experiments.leaderboard import threat_model_of
+
+    queries = next(c["summary"] for c in team_report["cells"] if c["path"] == "queries/v0-s0")
+    assert threat_model_of(queries) == "query-only" and 0 < queries["mean_queries"] <= 12  # the cap holds
     with pytest.raises(ValueError, match=r"teams \['c'\]: each entry is \{team: <checkpoint"):
         across_teams_run(compose_config(str(config_dir()), "across_teams",
                                         ["teams={c: {owr: x.safetensors}}", f"output_dir={tmp_path / 'no'}"]))

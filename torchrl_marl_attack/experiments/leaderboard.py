@@ -23,11 +23,10 @@ of; a row of one run says it uses one adversary.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-__all__ = ["THREAT_MODELS", "leaderboard", "render_leaderboard", "threat_model_of", "main"]
+__all__ = ["THREAT_MODELS", "leaderboard", "leaderboard_page", "render_leaderboard", "threat_model_of", "main"]
 
 THREAT_MODELS = ("direct", "white-box, L1 <= 8.33", "white-box, L1 <= 16", "white-box, L1 <= 30", "white-box, no L1 cap",
                  "query-only")
@@ -129,36 +128,52 @@ def render_leaderboard(rows: list[dict], command: str, sources: dict[str, str], 
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description="A robustness leaderboard from finished runs' results.json")
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tma leaderboard",
+                                     description="A robustness leaderboard from finished runs' results.json")
     parser.add_argument("runs", nargs="+", help="LABEL=path/to/results.json (or a path: its folder's name labels it); "
-                                                "LABEL=a.json+b.json: one team against several adversaries, the worst")
+                                                "LABEL=a.json+b.json: one team against several adversaries, the worst; "
+                                                "a path may be gzipped (.json.gz)")
     parser.add_argument("--out", type=Path, required=True, help="the Markdown page")
     parser.add_argument("--json", type=Path, default=None, help="the rows as JSON (default: beside the page)")
     parser.add_argument("--note", default=None, help="a paragraph under the intro (where the runs come from)")
     parser.add_argument("--note-file", type=Path, default=None, help="... read from this file")
-    args = parser.parse_args(argv)
-    if args.note_file is not None:
-        args.note = args.note_file.read_text().strip()
-    from torchrl_marl_attack.utils import atomic_json, atomic_write
+    return parser
 
+
+def leaderboard_page(argv: list[str]) -> dict:
+    """What ``tma leaderboard ARGV`` writes, without writing it: ``{out, json, text, rows}`` (the page's path and
+    text, the JSON's path and rows). Every run is read (and every label checked) before anything is ranked."""
+    import shlex
+
+    from torchrl_marl_attack.utils import read_json
+
+    args = _parser().parse_args(argv)
+    note = args.note_file.read_text().strip() if args.note_file is not None else args.note
     runs, sources = {}, {}
     for item in args.runs:
         label, path = item.split("=", 1) if "=" in item else (Path(item).parent.name, item)
         if label in runs:
             raise SystemExit(f"leaderboard: run label {label!r} given twice")
         paths = path.split("+")
-        runs[label] = [json.loads(Path(p).read_text()) for p in paths]
+        missing = [p for p in paths if not Path(p).is_file()]
+        if missing:
+            raise SystemExit(f"leaderboard: row {label!r}: no results file {missing}")
+        runs[label] = [read_json(p) for p in paths]
         sources[label] = path.replace("+", "`<br>`")
     rows = leaderboard(runs)
-    import shlex
+    command = "tma leaderboard " + " ".join(shlex.quote(a) for a in argv)
+    return {"out": args.out, "json": args.json or args.out.with_suffix(".json"),
+            "text": render_leaderboard(rows, command, sources, note), "rows": rows}
 
-    command = "tma leaderboard " + " ".join(
-        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
-    text = render_leaderboard(rows, command, sources, args.note)
-    atomic_write(args.out, lambda tmp: Path(tmp).write_text(text))
-    atomic_json(rows, args.json or args.out.with_suffix(".json"))
-    print(text)
+
+def main(argv=None) -> int:
+    from torchrl_marl_attack.utils import atomic_json, atomic_write
+
+    page = leaderboard_page(list(argv) if argv is not None else sys.argv[1:])
+    atomic_write(page["out"], lambda tmp: Path(tmp).write_text(page["text"]))
+    atomic_json(page["rows"], page["json"])
+    print(page["text"])
     return 0
 
 

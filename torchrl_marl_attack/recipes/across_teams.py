@@ -57,7 +57,7 @@ def across_teams_run(cfg: DictConfig) -> dict:
                      stream=REPORT_STREAM, device=cfg.device, threads=int(cfg.threads), figures=False)
     note = Path(cfg.note_file).read_text().strip() if cfg.get("note_file") else cfg.get("note")
     data = write_across_teams(results, cfg.output_dir, command=command, reps=int(cfg.bootstrap), page=cfg.page,
-                              note=note)
+                              note=note, figure=bool(cfg.get("figure", True)))
     print(f"\nwrote {Path(cfg.output_dir) / 'ACROSS_TEAMS.md'} in {(time.perf_counter() - start) / 60:.1f} min")
     return data
 

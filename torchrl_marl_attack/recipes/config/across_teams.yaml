@@ -7,6 +7,12 @@ episodes: 1000               # battles per team per cell
 l1_caps: [8.33, 16, 30]      # the budget section's per-step L1 caps (8.33: the paper's mean L1)
 djsma_thetas: [0.1, 0.3, 0.5, 0.7, 0.9, 1.2, 1.6, 2.0]   # d-JSMA at the paper grid's settings
 max_iter: 40
+query_thetas: [0.5, 1.0, 2.0]   # the query-only d-JSMA of the Threat models page's queries_chosen cell
+query_max_iter: 20
+spsa_directions: 64          # its SPSA directions per estimate, chosen on the select stream (threats.yaml)
+reuse: 8                     # JSMA iterations one estimate serves
+fd_step: 0.01
+max_queries: 200             # the query-only threat model's cap: queries per attacked step
 on_failure: clean
 compile: true
 device: cpu
@@ -17,6 +23,7 @@ ray_address: null
 defence: null                # every team behind this defence ({detector, quarantine}), e.g. the shipped one
 bootstrap: 2000              # bootstrap resamples of each interval over teams
 page: null                   # a Markdown page to write as well (e.g. docs/results/across-teams.md)
+figure: true                 # the per-team spread of each cell's win rate, <page stem>-spread.png beside each page
 note: null                   # a paragraph of the page (where the teams and adversaries come from)
 note_file: null              # ... or read from this file (a long paragraph, past Hydra's override syntax)
 output_dir: outputs/across_teams

@@ -27,6 +27,12 @@ sections:
                              on_failure: "${on_failure}"}}
     axes:
       max_l1: {values: "${l1_caps}", set: crafter_options.max_l1}
+  queries:                    # query-only d-JSMA+OWR: the victim's Q-values for inputs of the attacker's choice, no
+    episodes: ${episodes}     # gradient; SPSA estimates, at most ${max_queries} queries per attacked step
+    spec: {threat: perturb, crafter: djsma, target: owr, access: queries,
+           crafter_options: {thetas: "${query_thetas}", max_iter: "${query_max_iter}", on_failure: "${on_failure}"},
+           access_options: {estimator: spsa, directions: "${spsa_directions}", reuse: "${reuse}",
+                            fd_step: "${fd_step}", max_queries: "${max_queries}"}}
 
 report:
   title: "The paper's key cells across trained teams"
