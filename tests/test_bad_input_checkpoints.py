@@ -135,7 +135,7 @@ def test_untampered_checkpoints_still_load(tmp_path):
      "trained on map '3m', the env is '8m'"),
     (lambda p: load_adversary(p / "adv.safetensors", env=tma.make_env("2s3z", num_envs=1)), CheckpointMismatchError,
      "trained on map '3m'"),
-    (lambda p: resolve_team_path("pretrained:qmix_9z"), KeyError, r"unknown pretrained team 'qmix_9z'; shipped: \['qmix_2s3z', 'qmix_2s3z_atla', 'qmix_2s3z_robust', 'qmix_2s3z_seed3', 'qmix_2s3z_seed4', 'qmix_2s3z_surrogate'\]"),
+    (lambda p: resolve_team_path("pretrained:qmix_9z"), KeyError, r"unknown pretrained team 'qmix_9z'; shipped: \['qmix_2s3z', 'qmix_2s3z_atla', 'qmix_2s3z_robust', 'qmix_2s3z_seed3', 'qmix_2s3z_seed4', 'qmix_2s3z_seed5', 'qmix_2s3z_seed6', 'qmix_2s3z_seed7', 'qmix_2s3z_surrogate'\]"),
     (lambda p: resolve_adversary_path("pretrained:owr_3m"), KeyError, "unknown pretrained adversary 'owr_3m'"),
     (lambda p: resolve_team_path("nope.safetensors"), FileNotFoundError, "pretrained:NAME"),
 ], ids=["missing", "adversary-as-team", "team-as-adversary", "other-map", "adversary-other-map", "unknown-team",
