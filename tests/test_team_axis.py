@@ -143,6 +143,16 @@ def test_tma_leaderboard_writes_the_page_and_its_json(tmp_path):
     assert main(["leaderboard", f"mine={tmp_path / 'r.json'}", "--out", str(tmp_path / "lb.md")]) == 0
     assert "| mine<br>one adversary | 90.0%" in (tmp_path / "lb.md").read_text()
     assert json.loads((tmp_path / "lb.json").read_text())[0]["worst"]["direct"]["score"] == 0.2
+    # a gzipped run reads the same; a missing one is named before anything is read or written
+    import gzip
+
+    (tmp_path / "r.json.gz").write_bytes(gzip.compress(json.dumps(run).encode(), mtime=0))
+    assert main(["leaderboard", f"mine={tmp_path / 'r.json.gz'}", "--out", str(tmp_path / "gz.md")]) == 0
+    assert (tmp_path / "gz.md").read_text().replace("r.json.gz", "r.json").replace("gz.md", "lb.md") == (
+        tmp_path / "lb.md").read_text()
+    with pytest.raises(SystemExit, match=r"row 'mine': no results file \[.*nope.json'\]"):
+        main(["leaderboard", f"mine={tmp_path / 'r.json'}+{tmp_path / 'nope.json'}", "--out", str(tmp_path / "x.md")])
+    assert not (tmp_path / "x.md").exists()
 
 
 def test_claims_are_checked_for_every_team_and_for_the_median_team(tmp_path, tiny_teams):
