@@ -219,3 +219,40 @@ def test_tma_across_teams_runs_the_key_cells_for_every_team_and_writes_the_page(
         across_teams_run(compose_config(str(config_dir()), "across_teams",
                                         ["teams={c: {owr: x.safetensors}}", f"output_dir={tmp_path / 'no'}"]))
     assert not (tmp_path / "no").exists()
+
+
+@pytest.mark.slow
+def test_tma_across_teams_trains_the_owr_of_a_team_given_without_one(tmp_path):
+    """A team without ``owr`` is refused before any battle or training; with ``train_missing=true`` its OWR is
+    trained against it by the grid's recipe, chosen between best and final on the select stream, and attacks it;
+    a second run reuses the chosen checkpoint and every cell."""
+    import json
+
+    from torchrl_marl_attack.experiments import compose_config
+    from torchrl_marl_attack.pretrained import read_adversary_metadata
+    from torchrl_marl_attack.recipes import config_dir
+    from torchrl_marl_attack.recipes.across_teams import across_teams_run
+
+    team, _ = tiny_checkpoints(tmp_path)
+    out = tmp_path / "out"
+    tiny_training = ('grid.adversaries.owr.train=["total_steps=640","eval.interval=640","eval.episodes=4",'
+                     '"buffer.warmup=320","env.num_envs=16"]')
+    small = [f"teams={{mine: {{team: '{team}'}}}}", tiny_training, "episodes=2", "l1_caps=[8.33]",
+             "djsma_thetas=[0.9]", "max_iter=2", "compile=false", "workers=1", "query_thetas=[0.9]",
+             "query_max_iter=2", "spsa_directions=4", "reuse=2", "max_queries=12", "bootstrap=50", "figure=false",
+             "select_episodes=4", f"output_dir={out}"]
+    with pytest.raises(ValueError, match=r"teams \['mine'\] have no owr: .* train_missing=true .*total_steps=640"):
+        across_teams_run(compose_config(str(config_dir()), "across_teams", small))
+    assert not out.exists()
+    cfg = compose_config(str(config_dir()), "across_teams", [*small, "train_missing=true"])
+    data = across_teams_run(cfg)
+    chosen = out / "teams" / "mine" / "train" / "owr_v0" / "selected.safetensors"
+    meta = read_adversary_metadata(chosen)
+    assert meta["victim"] == 0 and meta["selection"]["kind"] == "adversary"
+    assert meta["selection"]["chosen"].endswith(("best.safetensors", "final.safetensors"))
+    owr_cell = json.loads((out / "teams" / "mine" / "cells" / "direct" / "policy=owr" / "v0-s0" / "cell.json").read_text())
+    assert owr_cell["spec"]["adversary"] == str(chosen)  # the trained one attacks, not the shipped team's OWR
+    assert data["teams"] == ["mine"]
+    mtime = chosen.stat().st_mtime_ns
+    across_teams_run(cfg)  # resumed: nothing trained, selected or played again
+    assert chosen.stat().st_mtime_ns == mtime

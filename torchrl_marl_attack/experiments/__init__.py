@@ -9,6 +9,7 @@ structured keys (:class:`Grid`, :class:`CellKey`), its resumable run in-process 
     >>> results.get("direct", target="lw")["win_rate"]  # doctest: +SKIP
 """
 
+from torchrl_marl_attack.experiments.adversaries import train_adversaries
 from torchrl_marl_attack.experiments.cell import evaluate_attack, positive_int
 from torchrl_marl_attack.experiments.compare import compare_runs
 from torchrl_marl_attack.experiments.config import compose_config
@@ -22,4 +23,4 @@ from torchrl_marl_attack.experiments.teams import (TeamGridResults, across_teams
 __all__ = ["compare_runs", "compose_config", "evaluate_attack", "positive_int", "AdversaryRef", "Cell", "CellKey", "Grid", "GridResults",
            "MissingCellError", "default_workers", "missing_adversaries", "select_sections", "run_grid", "signature", "LAUNCHERS", "render_report", "check_claims", "check_report",
            "same_l1_comparison", "write_report", "TeamGridResults", "across_teams", "run_team_grid",
-           "claims_across_teams", "write_across_teams"]
+           "claims_across_teams", "write_across_teams", "train_adversaries"]

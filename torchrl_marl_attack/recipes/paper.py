@@ -27,28 +27,14 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_marl_attack.envs.maps import get_map
 from torchrl_marl_attack.experiments import (Grid, check_report, compose_config, missing_adversaries, run_grid,
-                                          select_sections, write_report)
+                                          select_sections, train_adversaries, write_report)
 from torchrl_marl_attack.pretrained import read_metadata, resolve_team_path
-from torchrl_marl_attack.training import train_adversary, train_team
+from torchrl_marl_attack.training import train_team
 
 CONFIG = Path(__file__).resolve().parent / "config"
 #: every battle of the report comes from this seed stream (torchrl_marl_attack.seeding): never the
 #: battles the team and the adversaries were trained, evaluated in-run or selected on
 REPORT_STREAM = "report"
-
-
-def train_adversaries(cfg: DictConfig, grid: Grid, team: str, wanted, out: Path) -> dict:
-    """Trains adversary ``label`` for ``victim`` for each (label, victim) of ``wanted``, with its grid settings."""
-    paths = {}
-    for label, victim in wanted:
-        folder = out / "train" / f"{label}_v{victim}"
-        adv_cfg = compose_config(CONFIG, "train_adversary", [*grid.adversaries[label].train, *cfg.retrain_adversary])
-        adv_cfg.team, adv_cfg.victim, adv_cfg.seed, adv_cfg.device = team, victim, int(cfg.seed), cfg.device
-        adv_cfg.output_dir = str(folder)
-        print(f"== train the {label.upper()} adversary for victim {victim}")
-        train_adversary(adv_cfg)
-        paths.setdefault(label, []).append(str(folder / "best.safetensors"))
-    return paths
 
 
 def paper(cfg: DictConfig) -> dict:
@@ -61,6 +47,7 @@ def paper(cfg: DictConfig) -> dict:
     grid = Grid.from_dict(grid_dict, n_agents=get_map(map_name).n_agents)  # every cell checked before training
     check_report(grid, grid.report, partial=bool(cfg.sections))  # and every table's and claim's cells
     team, adversaries = cfg.team, {}
+    training = dict(seed=int(cfg.seed), device=cfg.device, overrides=list(cfg.retrain_adversary))
     run = dict(device=cfg.device, threads=int(cfg.threads), stream=REPORT_STREAM, launcher=cfg.launcher,
                ray_address=cfg.ray_address, workers=cfg.workers)
     if cfg.retrain:
@@ -69,10 +56,10 @@ def paper(cfg: DictConfig) -> dict:
         train_team(team_cfg)
         team = str(out / "train" / "team" / "best.safetensors")
         learned = sorted({(c.adversary, c.key.victim) for c in grid.cells if c.adversary is not None})
-        adversaries = train_adversaries(cfg, grid, team, learned, out)
+        adversaries = train_adversaries(grid, team, learned, out / "train", **training)
     given = {k: [cfg[k]] for k in grid.adversaries if cfg.get(k)}
     if cfg.train_missing:  # the learned adversaries the grid needs that nobody shipped or gave
-        adversaries = train_adversaries(cfg, grid, team, missing_adversaries(grid, team, given), out)
+        adversaries = train_adversaries(grid, team, missing_adversaries(grid, team, given), out / "train", **training)
     for label, paths in given.items():
         adversaries.setdefault(label, []).extend(paths)
     results = run_grid(grid, team, out, adversaries=adversaries, **run)

@@ -2,6 +2,9 @@
 teams: null                  # label -> {team: checkpoint or pretrained:NAME, owr: its OWR adversary (victim ${victim})};
                              # null: {shipped: {team: pretrained:qmix_2s3z, owr: pretrained:owr_2s3z}}
 victim: 0
+train_missing: false         # true: train the OWR of every team given without one (grid.adversaries.owr.train), first
+adversary_seed: 0            # ... with this seed of the train stream,
+select_episodes: 1000        # ... chosen between its best and final checkpoints on these battles of the select stream
 seed: 0                      # of the report stream, for every team's battles (the same battles for every team)
 episodes: 1000               # battles per team per cell
 l1_caps: [8.33, 16, 30]      # the budget section's per-step L1 caps (8.33: the paper's mean L1)

@@ -3,7 +3,10 @@
 victims: ["${victim}"]
 seeds: ["${seed}"]
 adversaries:
-  owr: {policy: owr, shipped: owr}   # each team's own (teams.<label>.owr); the shipped team's: the shipped OWR
+  owr: {policy: owr, shipped: owr,   # each team's own (teams.<label>.owr); the shipped team's: the shipped OWR
+        # train_missing=true trains a team's OWR by this recipe, the per-team OWRs' (owr_2s3z_victim0_vs_seedN)
+        train: [use_state=true, total_steps=2000000, regulariser=cost, lambda_=0.02, optim.lr_end=0.00005,
+                eval.episodes=512]}
 sections:
   direct:                     # direct control of the victim, and the victim absent (the battle's margin)
     episodes: ${episodes}
