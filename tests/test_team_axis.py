@@ -244,6 +244,11 @@ def test_tma_across_teams_trains_the_owr_of_a_team_given_without_one(tmp_path):
     with pytest.raises(ValueError, match=r"teams \['mine'\] have no owr: .* train_missing=true .*total_steps=640"):
         across_teams_run(compose_config(str(config_dir()), "across_teams", small))
     assert not out.exists()
+    for bad, message in (("select_episodes=0", r"select_episodes must be an integer >= 1, got 0"),
+                         ("adversary_seed=-1", r"training seed must be an integer >= 0, got -1")):
+        with pytest.raises(ValueError, match=message):  # before any training
+            across_teams_run(compose_config(str(config_dir()), "across_teams", [*small, "train_missing=true", bad]))
+        assert not out.exists()
     cfg = compose_config(str(config_dir()), "across_teams", [*small, "train_missing=true"])
     data = across_teams_run(cfg)
     chosen = out / "teams" / "mine" / "train" / "owr_v0" / "selected.safetensors"

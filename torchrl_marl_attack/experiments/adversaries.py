@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from torchrl_marl_attack.experiments.cell import positive_int
 from torchrl_marl_attack.experiments.config import compose_config
 from torchrl_marl_attack.experiments.grid import Grid
 
@@ -43,13 +44,17 @@ def train_adversaries(grid: Grid, team, wanted, output_dir, *, seed: int = 0, de
     from torchrl_marl_attack.selection import select_checkpoint
     from torchrl_marl_attack.training import train_adversary
 
+    if select_episodes is not None:
+        positive_int(select_episodes, "select_episodes")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"the adversaries' training seed must be an integer >= 0, got {seed!r}")
     unknown = sorted({label for label, _ in wanted} - set(grid.adversaries))
     if unknown:
         raise ValueError(f"adversaries {unknown} are not learned targets of the grid; it has {sorted(grid.adversaries)}")
     configs = []
     for label, victim in wanted:  # every config composed (and so checked) before the first run trains
         cfg = compose_config(config_dir(), "train_adversary", [*grid.adversaries[label].train, *overrides])
-        cfg.team, cfg.victim, cfg.seed, cfg.device = str(team), int(victim), int(seed), device
+        cfg.team, cfg.victim, cfg.seed, cfg.device = str(team), int(victim), seed, device
         if threads is not None:
             cfg.threads = int(threads)
         if defence is not None:

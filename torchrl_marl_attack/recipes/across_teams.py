@@ -68,9 +68,9 @@ def across_teams_run(cfg: DictConfig) -> dict:
         check_teams(paths, labels)
         for x in lacking:
             trained = train_adversaries(grid, teams[x]["team"], [("owr", int(cfg.victim))],
-                                        Path(cfg.output_dir) / "teams" / x / "train", seed=int(cfg.adversary_seed),
+                                        Path(cfg.output_dir) / "teams" / x / "train", seed=cfg.adversary_seed,
                                         device=cfg.device, threads=int(cfg.threads), defence=defence,
-                                        select_episodes=int(cfg.select_episodes))
+                                        select_episodes=cfg.select_episodes)
             adversaries[x] = {"owr": trained["owr"][0]}
     results = run_team_grid(grid, paths, Path(cfg.output_dir), labels=labels, adversaries=adversaries,
                             device=cfg.device, threads=int(cfg.threads), stream=REPORT_STREAM, launcher=cfg.launcher,
