@@ -41,7 +41,10 @@ def _faults(mode: str, **env) -> int:
 
 @glibc_only
 def test_kept_memory_is_reused_without_page_faults():
-    default, kept = _faults("default"), _faults("kept")
+    # the baseline is glibc's default thresholds held fixed (128 KiB): left free, glibc may raise them after the
+    # warm-up call's frees and fault nothing more (measured once: 0 page faults), which compares nothing
+    default = _faults("default", MALLOC_MMAP_THRESHOLD_="131072", MALLOC_TRIM_THRESHOLD_="131072")
+    kept = _faults("kept")
     # measured on glibc 2.36: 131-157k page faults with the defaults, 1.2-3.3k kept
     assert kept * 10 < default, (default, kept)
 
